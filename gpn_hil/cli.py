@@ -1,0 +1,134 @@
+"""The `gpn-hil` command line."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+
+def _throw_demo(args: argparse.Namespace) -> int:
+    from gpn_hil.baxter import BaxterModel
+    from gpn_hil.forward_model import ForwardModel
+    from gpn_hil.plots import plot_throws
+    from gpn_hil.policy import PolicyValidationError, sample_valid_policies, validate_policies
+    from gpn_hil.trajectory import throw_trajectory
+    from robot_emulator.world import BaxterEmulator, EmulatorConfig
+
+    model = BaxterModel()
+    forward = ForwardModel(model)
+    with BaxterEmulator(EmulatorConfig(realtime=args.realtime), model) as emulator:
+        if args.policy is not None:
+            try:
+                policy = validate_policies(np.array(args.policy), model)[0]
+            except PolicyValidationError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return 2
+            trajectory, release = throw_trajectory(policy, model)
+            result = emulator.execute(trajectory, release)
+        else:
+            # Random valid policies, screened by the forward model for a far forward landing,
+            # executed until one does not touch the robot (self-collision or ball on the body).
+            rng = np.random.default_rng(args.seed)
+            candidates = sample_valid_policies(20_000, model, rng)
+            landing = forward.predict(candidates, validate=False).landing
+            far = (landing[:, 0] > 0.3) & (np.linalg.norm(landing, axis=1) > args.min_distance)
+            for attempt, policy in enumerate(candidates[far][: args.max_tries], start=1):
+                trajectory, release = throw_trajectory(policy, model)
+                result = emulator.execute(trajectory, release)
+                robot_contact = any(c.kind in ("robot-self", "ball-robot") for c in result.contacts)
+                if result.landed_on == "floor" and not robot_contact:
+                    break
+                logger.info("candidate %d touched the robot; next", attempt)
+            else:
+                print(f"error: no clean forward throw in {args.max_tries} tries", file=sys.stderr)
+                return 1
+    predicted = forward.predict(policy).landing[0]
+    path = plot_throws([result], forward.kinematics, Path(args.out), title="gpn-hil throw demo")
+    print("policy [θ_T (7), θ̇_T (7), t_T]:", " ".join(f"{v:.4f}" for v in policy))
+    print(f"release at t = {result.release_time:.3f} s, ball speed "
+          f"{np.linalg.norm(result.release_velocity):.2f} m/s")
+    if result.landing_point is None:
+        print("the ball did not land within the flight time limit")
+    else:
+        error = np.linalg.norm(result.landing_point - predicted)
+        print(f"landed on {result.landed_on} at ({result.landing_point[0]:.3f}, "
+              f"{result.landing_point[1]:.3f}) m; forward model predicted ({predicted[0]:.3f}, "
+              f"{predicted[1]:.3f}) m; difference {100 * error:.1f} cm")
+    for contact in result.contacts:
+        print(f"  contact {contact.kind}: {contact.first} – {contact.second} at {contact.time:.3f} s")
+    print(f"wrote {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `gpn-hil` and its subcommands."""
+    parser = argparse.ArgumentParser(
+        prog="gpn-hil",
+        description=(
+            "Hardware-in-the-loop stack for Generative Policy Networks: an emulated Baxter "
+            "learns and executes diverse ball throws (Jegorova, Doncieux, Hospedales)."
+        ),
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    demo = sub.add_parser(
+        "throw-demo",
+        help="execute one throw in the pybullet Baxter emulator and plot it",
+        description=(
+            "Execute one throw in the headless pybullet Baxter emulator: the Eq. 3 cubic from the "
+            "start pose to the release state, a ruckig follow-through, release, flight to the "
+            "floor. Prints the landing point next to the forward model's prediction and saves a "
+            "PNG of the end-effector and ball trajectories."
+        ),
+    )
+    demo.add_argument(
+        "--policy",
+        type=float,
+        nargs=15,
+        metavar="V",
+        help="the 15 numbers θ_T (7 rad), θ̇_T (7 rad/s), t_T (s); default: a random valid "
+        "policy (see --seed) that throws forward without touching the robot",
+    )
+    demo.add_argument(
+        "--min-distance",
+        type=float,
+        default=1.5,
+        help="for a random policy: land at least this far from the robot, m (default 1.5)",
+    )
+    demo.add_argument("--seed", type=int, default=0, help="seed of the random policy (default 0)")
+    demo.add_argument(
+        "--max-tries", type=int, default=200, help="candidates to execute (default 200)"
+    )
+    demo.add_argument(
+        "--out", default="out/throw_demo.png", help="PNG to write (default out/throw_demo.png)"
+    )
+    demo.add_argument(
+        "--realtime", action="store_true", help="pace the simulation to the wall clock"
+    )
+    demo.set_defaults(handler=_throw_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `gpn-hil` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if args.command is None:
+        parser.print_help()
+        return 0
+    return args.handler(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

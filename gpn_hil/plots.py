@@ -1,0 +1,85 @@
+"""Figures: the arm and ball trajectories of executed throws."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures go to files
+import matplotlib.pyplot as plt
+import numpy as np
+
+from gpn_hil.kinematics import ArmKinematics
+from gpn_hil.obstacles import BoxObstacle
+from robot_emulator.world import ThrowResult
+
+
+def _box_outline(box: BoxObstacle) -> tuple[np.ndarray, np.ndarray]:
+    (cx, cy, _), (hx, hy, _) = box.center, box.half_extents
+    xs = np.array([cx - hx, cx + hx, cx + hx, cx - hx, cx - hx])
+    ys = np.array([cy - hy, cy - hy, cy + hy, cy + hy, cy - hy])
+    return xs, ys
+
+
+def plot_throws(
+    results: list[ThrowResult],
+    kinematics: ArmKinematics,
+    path: Path,
+    title: str = "",
+    obstacles: tuple[BoxObstacle, ...] = (),
+    targets: np.ndarray | None = None,
+) -> Path:
+    """Save a PNG of executed throws: a 3-D view and a top view.
+
+    The end-effector path is red, the ball in flight blue and the landing points magenta, as in
+    the paper's Fig. 1; Baxter stands at (0, 0) facing +x.
+
+    Args:
+        results: executed throws.
+        kinematics: to turn the measured joint angles into end-effector positions.
+        path: PNG file to write (parent folders are created).
+        title: figure title.
+        obstacles: boxes to outline in the top view.
+        targets: optional (T, 2) target points to mark.
+
+    Returns:
+        The written path.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(12, 5.5))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    ax2 = fig.add_subplot(1, 2, 2)
+    for result in results:
+        tool = kinematics.forward(result.arm_positions)["tool_position"]
+        ball = result.ball_positions
+        ax3.plot(*tool.T, color="red", lw=1.2)
+        ax3.plot(*ball.T, color="tab:blue", lw=1.0)
+        ax2.plot(tool[:, 0], tool[:, 1], color="red", lw=1.2)
+        ax2.plot(ball[:, 0], ball[:, 1], color="tab:blue", lw=1.0)
+        if result.landing_point is not None:
+            x, y = result.landing_point
+            ax3.scatter([x], [y], [0.0], color="magenta", s=20)
+            ax2.scatter([x], [y], color="magenta", s=20, zorder=3)
+    for box in obstacles:
+        ax2.fill(*_box_outline(box), color="0.6", alpha=0.6)
+    if targets is not None:
+        ax2.scatter(targets[:, 0], targets[:, 1], marker="x", color="k", s=40, zorder=4)
+    ax2.scatter([0], [0], marker="s", color="k", s=60, label="Baxter (facing +x)")
+    ax2.set_xlabel("x (m)")
+    ax2.set_ylabel("y (m)")
+    ax2.set_aspect("equal", adjustable="datalim")
+    ax2.grid(alpha=0.3)
+    ax2.legend(loc="best", fontsize=8)
+    ax2.set_title("top view")
+    ax3.set_xlabel("x (m)")
+    ax3.set_ylabel("y (m)")
+    ax3.set_zlabel("z (m)")
+    ax3.set_title("end effector (red), ball (blue), landing (magenta)")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

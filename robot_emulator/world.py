@@ -1,0 +1,533 @@
+"""A headless pybullet world with Baxter, the floor, a ball in the right gripper and box obstacles.
+
+`BaxterEmulator.execute()` runs one throw: the right arm's joint motors track a joint trajectory
+at the control rate, the gripper lets go of the ball at the release instant, and the ball flies
+until it first touches the floor or an obstacle. It returns what happened: the executed arm
+trajectory, the ball trajectory, the landing point and every contact, with link names.
+
+Modelling choices, and why:
+- While held, the ball is kinematically attached: after every physics step it is placed at the
+  gripper point and given that point's velocity. A real gripper holds the ball rigidly; a soft
+  pybullet constraint would add spurious spring dynamics at release.
+- The ball never collides with the gripper it sits in (the fingers overlap it by design).
+- Pairs of robot links that are rigidly joined, joined by one joint, or already touching at the
+  start pose (the URDF's overlapping cylinders) never report self-contact: the same idea as the
+  "adjacent" and "default" collisions that the MoveIt setup assistant disables.
+- The pedestal stands on the floor, so pedestal–floor contact is not reported.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from gpn_hil.baxter import BaxterModel, resolved_urdf_path
+from gpn_hil.config import RIGHT_ARM_JOINTS
+from gpn_hil.obstacles import BoxObstacle
+from gpn_hil.trajectory import JointTrajectory
+
+logger = logging.getLogger(__name__)
+
+LEFT_ARM_JOINTS = tuple(name.replace("right_", "left_") for name in RIGHT_ARM_JOINTS)
+GRIPPER_ROOT_LINK = "right_hand_link"
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """How the emulator runs.
+
+    Attributes:
+        physics_hz: physics steps per second (Baxter's motor loop is 1 kHz).
+        control_hz: joint-command updates per second; must divide physics_hz.
+        realtime: pace the simulation to the wall clock; False is the fast batch mode.
+        motor_force_limits: per-joint force limits of the right-arm motors, N·m; None takes the
+            URDF effort limits plus the neutral-pose gravity torque, since Baxter's s1 carries a
+            gravity spring and its controller adds gravity feed-forward (see `_motor_forces`).
+        position_gain, velocity_gain: pybullet's position-control gains (Kp, Kd).
+        release_jitter_s: std of a random delay added to each release, s (gripper latency);
+            0 releases exactly at the commanded instant. Drawn from `seed`.
+        seed: seeds every random draw of the emulator.
+        max_flight_s: give up on a ball that has not landed this long after release.
+        drag: apply quadratic air drag to the ball in flight.
+    """
+
+    physics_hz: int = 1000
+    control_hz: int = 1000
+    realtime: bool = False
+    motor_force_limits: tuple[float, ...] | None = None
+    position_gain: float = 0.5
+    velocity_gain: float = 1.0
+    release_jitter_s: float = 0.0
+    seed: int = 0
+    max_flight_s: float = 4.0
+    drag: bool = False
+
+    def __post_init__(self) -> None:
+        if self.physics_hz <= 0 or self.control_hz <= 0 or self.physics_hz % self.control_hz:
+            raise ValueError(
+                f"control_hz ({self.control_hz}) must be a positive divisor of physics_hz "
+                f"({self.physics_hz})"
+            )
+
+
+@dataclass(frozen=True)
+class Contact:
+    """The start of one contact between two bodies.
+
+    Attributes:
+        kind: 'ball-floor', 'ball-obstacle', 'ball-robot', 'robot-obstacle', 'robot-self'
+            or 'robot-floor'.
+        first: 'ball', 'floor', 'obstacle/<name>' or 'robot/<link>'.
+        second: same naming.
+        time: s since the start of motion when the contact was first seen.
+        position: (3,) a contact point on `first`, m.
+    """
+
+    kind: str
+    first: str
+    second: str
+    time: float
+    position: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ThrowResult:
+    """What one executed throw did.
+
+    Attributes:
+        arm_times: (K,) s. arm_positions, arm_velocities: (K, 7) measured right-arm joint states.
+        ball_times: (B,) s. ball_positions: (B, 3) ball centre from release to landing.
+        release_time: s, when the gripper actually let go.
+        release_position, release_velocity: (3,) ball state at that instant.
+        landing_point: (2,) ball centre (x, y) at touchdown on the floor, or at first contact with
+            an obstacle; None if the ball never landed within `max_flight_s`.
+        landing_time: s since start of motion, or None.
+        landed_on: 'floor', 'obstacle/<name>', or 'nothing'.
+        contacts: every contact that began during the throw, in time order.
+    """
+
+    arm_times: np.ndarray
+    arm_positions: np.ndarray
+    arm_velocities: np.ndarray
+    ball_times: np.ndarray
+    ball_positions: np.ndarray
+    release_time: float
+    release_position: np.ndarray
+    release_velocity: np.ndarray
+    landing_point: np.ndarray | None
+    landing_time: float | None
+    landed_on: str
+    contacts: tuple[Contact, ...] = field(default_factory=tuple)
+
+    @property
+    def self_collided(self) -> bool:
+        """Whether the robot touched itself (outside the allowed pairs)."""
+        return any(c.kind == "robot-self" for c in self.contacts)
+
+    @property
+    def ball_hit_obstacle(self) -> bool:
+        """Whether the ball touched an obstacle before (or instead of) the floor."""
+        return any(c.kind == "ball-obstacle" for c in self.contacts)
+
+    @property
+    def robot_hit_obstacle(self) -> bool:
+        """Whether any robot link touched an obstacle."""
+        return any(c.kind == "robot-obstacle" for c in self.contacts)
+
+
+class BaxterEmulator:
+    """The pybullet Baxter world, headless.
+
+    Args:
+        config: `EmulatorConfig`; defaults to 1 kHz physics and control, fast mode.
+        model: the Baxter model; the default one if None.
+        obstacles: boxes to place in the world.
+
+    Use as a context manager, or call `close()`.
+    """
+
+    def __init__(
+        self,
+        config: EmulatorConfig | None = None,
+        model: BaxterModel | None = None,
+        obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle] = (),
+    ) -> None:
+        self.config = config or EmulatorConfig()
+        self.model = model or BaxterModel()
+        self._rng = np.random.default_rng(self.config.seed)
+        self._ball_offset = tuple(float(v) for v in self.model.config.ball.offset_in_gripper)
+        self._client = pb.connect(pb.DIRECT)
+        self._dt = 1.0 / self.config.physics_hz
+        self._obstacles: dict[int, str] = {}
+        self._initial_state: int | None = None
+        try:
+            self._build_world()
+            self.set_obstacles(obstacles)
+        except Exception:
+            self.close()
+            raise
+
+    # -- set-up -----------------------------------------------------------------------------
+
+    def _build_world(self) -> None:
+        c = self._client
+        pb.setGravity(0, 0, -self.model.config.gravity, physicsClientId=c)
+        pb.setTimeStep(self._dt, physicsClientId=c)
+        plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
+        self.floor = pb.createMultiBody(0, plane, physicsClientId=c)
+        flags = pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_INERTIA_FROM_FILE
+        self.robot = pb.loadURDF(
+            str(resolved_urdf_path(self._frozen_joints())),
+            basePosition=[0, 0, self.model.base_height],
+            useFixedBase=True,
+            flags=flags,
+            physicsClientId=c,
+        )
+        self._joint_index: dict[str, int] = {}
+        self._link_names: dict[int, str] = {-1: "base"}
+        self._link_parent: dict[int, int] = {}
+        self._link_fixed: dict[int, bool] = {}
+        for i in range(pb.getNumJoints(self.robot, physicsClientId=c)):
+            info = pb.getJointInfo(self.robot, i, physicsClientId=c)
+            self._joint_index[info[1].decode()] = i
+            self._link_names[i] = info[12].decode()
+            self._link_parent[i] = info[16]
+            self._link_fixed[i] = info[2] == pb.JOINT_FIXED
+        self._link_index = {name: i for i, name in self._link_names.items()}
+        self._arm = [self._joint_index[n] for n in RIGHT_ARM_JOINTS]
+        self._tool = self._link_index["right_gripper"]
+
+        ball_cfg = self.model.config.ball
+        sphere = pb.createCollisionShape(pb.GEOM_SPHERE, radius=ball_cfg.radius, physicsClientId=c)
+        self.ball = pb.createMultiBody(ball_cfg.mass, sphere, physicsClientId=c)
+        pb.changeDynamics(
+            self.ball, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c
+        )
+        for link in self._gripper_links():
+            pb.setCollisionFilterPair(self.ball, self.robot, -1, link, 0, physicsClientId=c)
+        pb.setCollisionFilterPair(
+            self.floor, self.robot, -1, self._link_index["pedestal"], 0, physicsClientId=c
+        )
+        self._reset_robot(self.model.start_pose)
+        self.allowed_self_contacts = self._disable_allowed_pairs()
+        self._forces = self._motor_forces()
+
+    def _frozen_joints(self) -> tuple[tuple[str, float], ...]:
+        # Only the right arm moves during a throw: the left arm is frozen at its hold pose, the
+        # head and both grippers' fingers at zero (closed).
+        left = dict(zip(LEFT_ARM_JOINTS, self.model.config.left_arm_pose))
+        movable = [
+            j.name
+            for j in self.model.joints.values()
+            if j.kind != "fixed" and j.name not in RIGHT_ARM_JOINTS
+        ]
+        return tuple((name, float(left.get(name, 0.0))) for name in sorted(movable))
+
+    def _gripper_links(self) -> list[int]:
+        root = self._link_index[GRIPPER_ROOT_LINK]
+        links = []
+        for link in self._link_names:
+            walk = link
+            while walk not in (-1, root):
+                walk = self._link_parent[walk]
+            if walk == root:
+                links.append(link)
+        return links
+
+    def _rigid_root(self, link: int) -> int:
+        while link != -1 and self._link_fixed[link]:
+            link = self._link_parent[link]
+        return link
+
+    def _disable_allowed_pairs(self) -> frozenset[tuple[str, str]]:
+        c = self._client
+        links = list(self._link_names)
+        allowed: set[tuple[int, int]] = set()
+        for a in links:
+            for b in links:
+                if a >= b:
+                    continue
+                ra, rb = self._rigid_root(a), self._rigid_root(b)
+                adjacent = ra == rb or (ra != -1 and self._rigid_root(self._link_parent[ra]) == rb)
+                adjacent = adjacent or (rb != -1 and self._rigid_root(self._link_parent[rb]) == ra)
+                if adjacent:
+                    allowed.add((a, b))
+        pb.performCollisionDetection(physicsClientId=c)
+        for point in pb.getContactPoints(self.robot, self.robot, physicsClientId=c):
+            a, b = sorted((point[3], point[4]))
+            allowed.add((a, b))
+        for a, b in allowed:
+            pb.setCollisionFilterPair(self.robot, self.robot, a, b, 0, physicsClientId=c)
+        return frozenset((self._link_names[a], self._link_names[b]) for a, b in allowed)
+
+    def _motor_forces(self) -> np.ndarray:
+        if self.config.motor_force_limits is not None:
+            forces = np.asarray(self.config.motor_force_limits, float)
+            if forces.shape != (7,) or (forces <= 0).any():
+                raise ValueError("motor_force_limits needs 7 positive numbers")
+            return forces
+        # Baxter's s1 has a gravity-compensating spring and its joint controller adds gravity
+        # feed-forward, so the URDF effort limit is headroom *above* holding the arm up. pybullet
+        # motors must also carry gravity, hence effort + the gravity torque at the start pose.
+        zeros = [0.0] * pb.getNumJoints(self.robot, physicsClientId=self._client)
+        movable = [
+            i
+            for i in range(len(zeros))
+            if pb.getJointInfo(self.robot, i, physicsClientId=self._client)[2] != pb.JOINT_FIXED
+        ]
+        q = [pb.getJointState(self.robot, i, physicsClientId=self._client)[0] for i in movable]
+        gravity = pb.calculateInverseDynamics(
+            self.robot, q, [0.0] * len(q), [0.0] * len(q), physicsClientId=self._client
+        )
+        by_joint = dict(zip(movable, gravity))
+        return self.model.limits.effort + np.abs([by_joint[i] for i in self._arm])
+
+    def _reset_robot(self, arm_positions: np.ndarray) -> None:
+        for joint, q in zip(self._arm, arm_positions):
+            pb.resetJointState(self.robot, joint, float(q), 0.0, physicsClientId=self._client)
+        self._attach_ball()
+
+    def set_obstacles(self, obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle]) -> None:
+        """Replace the world's box obstacles."""
+        c = self._client
+        for body in self._obstacles:
+            pb.removeBody(body, physicsClientId=c)
+        self._obstacles = {}
+        for box in obstacles:
+            shape = pb.createCollisionShape(
+                pb.GEOM_BOX, halfExtents=list(box.half_extents), physicsClientId=c
+            )
+            body = pb.createMultiBody(0, shape, basePosition=list(box.center), physicsClientId=c)
+            self._obstacles[body] = box.name
+        # Every throw restores this snapshot (robot at the start pose, ball in hand), which also
+        # clears the contact caches, so a throw does not depend on the one before it.
+        self._reset_robot(self.model.start_pose)
+        if self._initial_state is not None:
+            pb.removeState(self._initial_state, physicsClientId=c)
+        self._initial_state = pb.saveState(physicsClientId=c)
+
+    # -- running ----------------------------------------------------------------------------
+
+    def _attach_ball(self) -> None:
+        # Called every physics step while the ball is held, so it avoids numpy for 3-vectors.
+        c = self._client
+        state = pb.getLinkState(
+            self.robot, self._tool, computeLinkVelocity=1, computeForwardKinematics=1,
+            physicsClientId=c,
+        )
+        frame_position, frame_orientation, linear, angular = state[4], state[5], state[6], state[7]
+        position, _ = pb.multiplyTransforms(
+            frame_position, frame_orientation, self._ball_offset, (0, 0, 0, 1)
+        )
+        rx, ry, rz = (position[i] - frame_position[i] for i in range(3))
+        wx, wy, wz = angular
+        velocity = (
+            linear[0] + wy * rz - wz * ry,
+            linear[1] + wz * rx - wx * rz,
+            linear[2] + wx * ry - wy * rx,
+        )
+        pb.resetBasePositionAndOrientation(self.ball, position, frame_orientation, physicsClientId=c)
+        pb.resetBaseVelocity(self.ball, velocity, angular, physicsClientId=c)
+        self._ball_state = (position, velocity)
+
+    def _name(self, body: int, link: int) -> str:
+        if body == self.ball:
+            return "ball"
+        if body == self.floor:
+            return "floor"
+        if body == self.robot:
+            return f"robot/{self._link_names[link]}"
+        return f"obstacle/{self._obstacles.get(body, body)}"
+
+    def _classify(self, body_a: int, body_b: int) -> str:
+        def role(body: int) -> str:
+            if body == self.ball:
+                return "ball"
+            if body == self.robot:
+                return "robot"
+            return "floor" if body == self.floor else "obstacle"
+
+        roles = sorted((role(body_a), role(body_b)), key=["ball", "robot", "floor", "obstacle"].index)
+        if roles == ["robot", "robot"]:
+            return "robot-self"
+        return "-".join(roles)
+
+    def check_trajectory(self, trajectory: JointTrajectory, release_time: float) -> None:
+        """Refuse a trajectory this emulator cannot run; raises ValueError saying why."""
+        if tuple(trajectory.joint_names) != RIGHT_ARM_JOINTS:
+            raise ValueError(
+                f"trajectory joints {trajectory.joint_names} must be the right arm's "
+                f"{RIGHT_ARM_JOINTS} in that order"
+            )
+        if not (np.isfinite(release_time) and 0.0 <= release_time <= trajectory.duration):
+            raise ValueError(
+                f"release_time {release_time} must lie within the trajectory [0, "
+                f"{trajectory.duration:.3f}] s"
+            )
+        if abs(trajectory.times[0]) > 1e-9:
+            raise ValueError("trajectory must start at t = 0")
+        jump = np.abs(trajectory.positions[0] - self.model.start_pose).max()
+        if jump > 1e-3:
+            raise ValueError(
+                f"trajectory starts {jump:.4f} rad away from the start pose; throws start there"
+            )
+
+    def execute(self, trajectory: JointTrajectory, release_time: float) -> ThrowResult:
+        """Run one throw from the start pose.
+
+        Args:
+            trajectory: right-arm joint trajectory starting at the start pose at t = 0.
+            release_time: s after the start at which the gripper opens.
+
+        Returns:
+            `ThrowResult`.
+
+        Raises:
+            ValueError: the trajectory is refused (nothing is simulated).
+        """
+        self.check_trajectory(trajectory, release_time)
+        c = self._client
+        pb.restoreState(self._initial_state, physicsClientId=c)
+        self._attach_ball()
+        dt = self._dt
+        control_every = self.config.physics_hz // self.config.control_hz
+        jitter = abs(self._rng.normal(0.0, self.config.release_jitter_s))
+        release_step = int(round((release_time + jitter) / dt))
+        arm_steps = int(np.ceil(trajectory.duration / dt))
+        max_steps = release_step + int(self.config.max_flight_s / dt)
+        # Commands for every control tick, interpolated from the trajectory's samples.
+        ticks = np.arange(0, arm_steps + 1, control_every) * dt
+        target_q = np.column_stack(
+            [np.interp(ticks, trajectory.times, trajectory.positions[:, j]) for j in range(7)]
+        )
+        target_qd = np.column_stack(
+            [np.interp(ticks, trajectory.times, trajectory.velocities[:, j]) for j in range(7)]
+        )
+        forces = list(self._forces)
+        kp = [self.config.position_gain] * 7
+        kd = [self.config.velocity_gain] * 7
+        drag = self.model.config.ball.drag_constant() if self.config.drag else 0.0
+
+        arm_t, arm_q, arm_qd = [], [], []
+        ball_t: list[float] = []
+        ball_p: list[np.ndarray] = []
+        contacts: list[Contact] = []
+        touching: set[tuple] = set()
+        release_state = None
+        landing_point = landing_time = None
+        landed_on = "nothing"
+        wall_start = time.perf_counter()
+        held = True
+        for step in range(max_steps):
+            if step % control_every == 0:
+                tick = min(step // control_every, len(ticks) - 1)
+                pb.setJointMotorControlArray(
+                    self.robot,
+                    self._arm,
+                    pb.POSITION_CONTROL,
+                    targetPositions=target_q[tick],
+                    targetVelocities=target_qd[tick],
+                    forces=forces,
+                    positionGains=kp,
+                    velocityGains=kd,
+                    physicsClientId=c,
+                )
+            if not held and drag > 0.0:
+                v = np.array(self._ball_state[1])
+                force = -drag * self.model.config.ball.mass * np.linalg.norm(v) * v
+                pb.applyExternalForce(
+                    self.ball, -1, force, ball_p[-1], pb.WORLD_FRAME, physicsClientId=c
+                )
+            before_step = self._ball_state
+            pb.stepSimulation(physicsClientId=c)
+            t = (step + 1) * dt
+            states = pb.getJointStates(self.robot, self._arm, physicsClientId=c)
+            arm_t.append(t)
+            arm_q.append([s[0] for s in states])
+            arm_qd.append([s[1] for s in states])
+            if held:
+                self._attach_ball()
+                if step + 1 >= release_step:
+                    held = False
+                    release_state = (t, *self._ball_state)
+                    ball_t.append(t)
+                    ball_p.append(self._ball_state[0])
+            else:
+                self._ball_state = (
+                    pb.getBasePositionAndOrientation(self.ball, physicsClientId=c)[0],
+                    pb.getBaseVelocity(self.ball, physicsClientId=c)[0],
+                )
+                ball_t.append(t)
+                ball_p.append(self._ball_state[0])
+            for point in pb.getContactPoints(physicsClientId=c):
+                key = (point[1], point[3], point[2], point[4])
+                if key in touching:
+                    continue
+                touching.add(key)
+                contact = Contact(
+                    kind=self._classify(point[1], point[2]),
+                    first=self._name(point[1], point[3]),
+                    second=self._name(point[2], point[4]),
+                    time=t,
+                    position=tuple(point[5]),
+                )
+                contacts.append(contact)
+                if landed_on == "nothing" and not held and "ball" in (contact.first, contact.second):
+                    other = contact.second if contact.first == "ball" else contact.first
+                    if other == "floor":
+                        landed_on = "floor"
+                        landing_point, dt_land = self._touchdown(before_step)
+                        landing_time = t - dt + dt_land
+                    elif other.startswith("obstacle/"):
+                        landed_on = other
+                        landing_point, landing_time = np.array(ball_p[-1][:2]), t
+            if self.config.realtime:
+                lag = wall_start + t - time.perf_counter()
+                if lag > 0:
+                    time.sleep(lag)
+            if landed_on != "nothing" and step + 1 >= arm_steps:
+                break
+        if release_state is None:  # trajectory ended before release; cannot happen after check
+            raise RuntimeError("the ball was never released")
+        return ThrowResult(
+            arm_times=np.array(arm_t),
+            arm_positions=np.array(arm_q),
+            arm_velocities=np.array(arm_qd),
+            ball_times=np.array(ball_t),
+            ball_positions=np.array(ball_p, dtype=float).reshape(-1, 3),
+            release_time=release_state[0],
+            release_position=np.array(release_state[1]),
+            release_velocity=np.array(release_state[2]),
+            landing_point=landing_point,
+            landing_time=landing_time,
+            landed_on=landed_on,
+            contacts=tuple(contacts),
+        )
+
+    def _touchdown(self, state: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, float]:
+        # The contact is seen at the end of the step that reached the floor; solve the last
+        # (drag-free, 1 ms) ballistic arc from the state before it for the exact touchdown.
+        p, v = np.asarray(state[0]), np.asarray(state[1])
+        g, r = self.model.config.gravity, self.model.ball_radius
+        height = max(p[2] - r, 0.0)
+        t = (v[2] + np.sqrt(v[2] ** 2 + 2 * g * height)) / g
+        return p[:2] + v[:2] * t, float(t)
+
+    def close(self) -> None:
+        """Disconnect from pybullet; idempotent."""
+        if self._client is not None and self._client >= 0:
+            try:
+                pb.disconnect(physicsClientId=self._client)
+            except pb.error:
+                pass
+        self._client = None
+
+    def __enter__(self) -> BaxterEmulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
