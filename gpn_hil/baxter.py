@@ -309,7 +309,7 @@ class BaxterModel:
             raise ValueError(f"start_pose needs 7 joint angles, got {self.start_pose.shape}")
         outside = (self.start_pose < self.limits.lower) | (self.start_pose > self.limits.upper)
         if outside.any():
-            names = [n for n, o in zip(self.joint_names, outside) if o]
+            names = [n for n, o in zip(self.joint_names, outside, strict=True) if o]
             raise ValueError(f"start_pose is outside the joint limits at {names}")
 
     def _pedestal_height(self) -> float:

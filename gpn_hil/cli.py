@@ -51,17 +51,23 @@ def _throw_demo(args: argparse.Namespace) -> int:
     predicted = forward.predict(policy).landing[0]
     path = plot_throws([result], forward.kinematics, Path(args.out), title="gpn-hil throw demo")
     print("policy [θ_T (7), θ̇_T (7), t_T]:", " ".join(f"{v:.4f}" for v in policy))
-    print(f"release at t = {result.release_time:.3f} s, ball speed "
-          f"{np.linalg.norm(result.release_velocity):.2f} m/s")
+    print(
+        f"release at t = {result.release_time:.3f} s, ball speed "
+        f"{np.linalg.norm(result.release_velocity):.2f} m/s"
+    )
     if result.landing_point is None:
         print("the ball did not land within the flight time limit")
     else:
         error = np.linalg.norm(result.landing_point - predicted)
-        print(f"landed on {result.landed_on} at ({result.landing_point[0]:.3f}, "
-              f"{result.landing_point[1]:.3f}) m; forward model predicted ({predicted[0]:.3f}, "
-              f"{predicted[1]:.3f}) m; difference {100 * error:.1f} cm")
+        print(
+            f"landed on {result.landed_on} at ({result.landing_point[0]:.3f}, "
+            f"{result.landing_point[1]:.3f}) m; forward model predicted ({predicted[0]:.3f}, "
+            f"{predicted[1]:.3f}) m; difference {100 * error:.1f} cm"
+        )
     for contact in result.contacts:
-        print(f"  contact {contact.kind}: {contact.first} – {contact.second} at {contact.time:.3f} s")
+        print(
+            f"  contact {contact.kind}: {contact.first} – {contact.second} at {contact.time:.3f} s"
+        )
     print(f"wrote {path}")
     return 0
 

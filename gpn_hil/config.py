@@ -27,11 +27,13 @@ NEUTRAL_RIGHT_ARM: tuple[float, ...] = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 NEUTRAL_LEFT_ARM: tuple[float, ...] = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 
 # Rethink publishes no acceleration or jerk limits for Baxter (its URDF has position, velocity and
-# effort only). These defaults are sized so that the URDF effort limits (50 N·m on s0–e1, 15 N·m
-# on w0–w2) cover the inverse-dynamics torque M(q)·a + g(q) at the neutral pose with every joint
-# accelerating at its limit at once, with margin; `python benchmarks/limits_torque_check.py`
-# prints that check. Jerk limits let each joint reach its acceleration limit in 0.1 s, which keeps
-# the commanded torque smooth at Baxter's 1 kHz motor loop.
+# effort only). These defaults are sized against the URDF effort limits (50 N·m on s0–e1, 15 N·m
+# on w0–w2): with every joint at its velocity limit and accelerating at its acceleration limit at
+# once, the torque beyond gravity, |M(q)·q̈ + C(q, q̇)q̇|, stays within the effort limit at the start
+# pose (peak share 0.93, on s1) and reaches at worst 1.17 (s0) and 1.09 (s1) over random poses of
+# the full joint range; `python benchmarks/limits_torque_check.py` prints those shares. Jerk
+# limits let each joint reach its acceleration limit in 0.1 s, which keeps the commanded torque
+# smooth at Baxter's 1 kHz motor loop.
 DEFAULT_ACCELERATION_LIMITS: tuple[float, ...] = (6.0, 6.0, 8.0, 8.0, 16.0, 16.0, 16.0)
 DEFAULT_JERK_LIMITS: tuple[float, ...] = (60.0, 60.0, 80.0, 80.0, 160.0, 160.0, 160.0)
 

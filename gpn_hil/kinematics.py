@@ -67,7 +67,12 @@ class ArmKinematics:
             R = R @ _axis_rotations(axis, q[:, i])
         p = p + R @ self._tool_offset[:3, 3]
         R = R @ self._tool_offset[:3, :3]
-        return {"tool_position": p, "tool_rotation": R, "joint_origins": origins, "joint_axes": axes}
+        return {
+            "tool_position": p,
+            "tool_rotation": R,
+            "joint_origins": origins,
+            "joint_axes": axes,
+        }
 
     def point_state(
         self, q: np.ndarray, qd: np.ndarray, offset_in_tool: np.ndarray
@@ -83,7 +88,9 @@ class ArmKinematics:
             positions (N, 3) m and velocities (N, 3) m/s.
         """
         frames = self.forward(q)
-        point = frames["tool_position"] + frames["tool_rotation"] @ np.asarray(offset_in_tool, float)
+        point = frames["tool_position"] + frames["tool_rotation"] @ np.asarray(
+            offset_in_tool, float
+        )
         lever = point[:, None, :] - frames["joint_origins"]  # (N, 7, 3)
         columns = np.cross(frames["joint_axes"], lever)  # (N, 7, 3) Jacobian columns
         velocity = np.einsum("nij,ni->nj", columns, np.atleast_2d(np.asarray(qd, float)))

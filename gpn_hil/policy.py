@@ -43,7 +43,9 @@ class ThrowPolicy:
 
     def to_vector(self) -> np.ndarray:
         """The (15,) vector [θ_T, θ̇_T, t_T]."""
-        return np.concatenate([self.release_positions, self.release_velocities, [self.release_time]])
+        return np.concatenate(
+            [self.release_positions, self.release_velocities, [self.release_time]]
+        )
 
 
 def policy_lower_upper(model: BaxterModel) -> tuple[np.ndarray, np.ndarray]:
@@ -197,7 +199,7 @@ class CubicPlan:
 
         θ̇ is a parabola in s; its extremes lie at the ends or at its vertex s = −α3 / (3α4).
         """
-        a1, a2, a3, a4 = np.moveaxis(self.coefficients, -1, 0)
+        _a1, a2, a3, a4 = np.moveaxis(self.coefficients, -1, 0)
         t_T = self.release_time[:, None]
         with np.errstate(divide="ignore", invalid="ignore"):
             vertex = np.where(np.abs(a4) > 1e-12, -a3 / (3 * a4), 0.0)

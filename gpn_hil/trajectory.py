@@ -46,7 +46,9 @@ class JointTrajectory:
             if not np.isfinite(array).all():
                 raise ValueError(f"trajectory {name} contains NaN or infinite values")
         if k < 2 or not np.isfinite(self.times).all() or (np.diff(self.times) <= 0).any():
-            raise ValueError("trajectory times must be finite and strictly increasing (≥ 2 samples)")
+            raise ValueError(
+                "trajectory times must be finite and strictly increasing (≥ 2 samples)"
+            )
 
     @property
     def duration(self) -> float:
@@ -89,7 +91,9 @@ def follow_through(
     if result not in (Result.Working, Result.Finished):
         raise ValueError(f"ruckig could not plan the follow-through: {result}")
     steps = max(int(np.ceil(trajectory.duration / period)), 1)
-    samples = [trajectory.at_time(min(k * period, trajectory.duration)) for k in range(1, steps + 1)]
+    samples = [
+        trajectory.at_time(min(k * period, trajectory.duration)) for k in range(1, steps + 1)
+    ]
     p, v, a = (np.array([s[i] for s in samples]) for i in range(3))
     return p, v, a
 

@@ -18,6 +18,7 @@ Modelling choices, and why:
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from dataclasses import dataclass, field
@@ -204,9 +205,7 @@ class BaxterEmulator:
         ball_cfg = self.model.config.ball
         sphere = pb.createCollisionShape(pb.GEOM_SPHERE, radius=ball_cfg.radius, physicsClientId=c)
         self.ball = pb.createMultiBody(ball_cfg.mass, sphere, physicsClientId=c)
-        pb.changeDynamics(
-            self.ball, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c
-        )
+        pb.changeDynamics(self.ball, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         for link in self._gripper_links():
             pb.setCollisionFilterPair(self.ball, self.robot, -1, link, 0, physicsClientId=c)
         pb.setCollisionFilterPair(
@@ -219,7 +218,7 @@ class BaxterEmulator:
     def _frozen_joints(self) -> tuple[tuple[str, float], ...]:
         # Only the right arm moves during a throw: the left arm is frozen at its hold pose, the
         # head and both grippers' fingers at zero (closed).
-        left = dict(zip(LEFT_ARM_JOINTS, self.model.config.left_arm_pose))
+        left = dict(zip(LEFT_ARM_JOINTS, self.model.config.left_arm_pose, strict=True))
         movable = [
             j.name
             for j in self.model.joints.values()
@@ -283,11 +282,11 @@ class BaxterEmulator:
         gravity = pb.calculateInverseDynamics(
             self.robot, q, [0.0] * len(q), [0.0] * len(q), physicsClientId=self._client
         )
-        by_joint = dict(zip(movable, gravity))
+        by_joint = dict(zip(movable, gravity, strict=True))
         return self.model.limits.effort + np.abs([by_joint[i] for i in self._arm])
 
     def _reset_robot(self, arm_positions: np.ndarray) -> None:
-        for joint, q in zip(self._arm, arm_positions):
+        for joint, q in zip(self._arm, arm_positions, strict=True):
             pb.resetJointState(self.robot, joint, float(q), 0.0, physicsClientId=self._client)
         self._attach_ball()
 
@@ -310,13 +309,21 @@ class BaxterEmulator:
             pb.removeState(self._initial_state, physicsClientId=c)
         self._initial_state = pb.saveState(physicsClientId=c)
 
+    @property
+    def physics_client(self) -> int:
+        """The pybullet client id of this world (for inspection and benchmarks)."""
+        return self._client
+
     # -- running ----------------------------------------------------------------------------
 
     def _attach_ball(self) -> None:
         # Called every physics step while the ball is held, so it avoids numpy for 3-vectors.
         c = self._client
         state = pb.getLinkState(
-            self.robot, self._tool, computeLinkVelocity=1, computeForwardKinematics=1,
+            self.robot,
+            self._tool,
+            computeLinkVelocity=1,
+            computeForwardKinematics=1,
             physicsClientId=c,
         )
         frame_position, frame_orientation, linear, angular = state[4], state[5], state[6], state[7]
@@ -330,7 +337,9 @@ class BaxterEmulator:
             linear[1] + wz * rx - wx * rz,
             linear[2] + wx * ry - wy * rx,
         )
-        pb.resetBasePositionAndOrientation(self.ball, position, frame_orientation, physicsClientId=c)
+        pb.resetBasePositionAndOrientation(
+            self.ball, position, frame_orientation, physicsClientId=c
+        )
         pb.resetBaseVelocity(self.ball, velocity, angular, physicsClientId=c)
         self._ball_state = (position, velocity)
 
@@ -351,7 +360,9 @@ class BaxterEmulator:
                 return "robot"
             return "floor" if body == self.floor else "obstacle"
 
-        roles = sorted((role(body_a), role(body_b)), key=["ball", "robot", "floor", "obstacle"].index)
+        roles = sorted(
+            (role(body_a), role(body_b)), key=["ball", "robot", "floor", "obstacle"].index
+        )
         if roles == ["robot", "robot"]:
             return "robot-self"
         return "-".join(roles)
@@ -396,7 +407,7 @@ class BaxterEmulator:
         dt = self._dt
         control_every = self.config.physics_hz // self.config.control_hz
         jitter = abs(self._rng.normal(0.0, self.config.release_jitter_s))
-        release_step = int(round((release_time + jitter) / dt))
+        release_step = round((release_time + jitter) / dt)
         arm_steps = int(np.ceil(trajectory.duration / dt))
         max_steps = release_step + int(self.config.max_flight_s / dt)
         # Commands for every control tick, interpolated from the trajectory's samples.
@@ -476,7 +487,11 @@ class BaxterEmulator:
                     position=tuple(point[5]),
                 )
                 contacts.append(contact)
-                if landed_on == "nothing" and not held and "ball" in (contact.first, contact.second):
+                if (
+                    landed_on == "nothing"
+                    and not held
+                    and "ball" in (contact.first, contact.second)
+                ):
                     other = contact.second if contact.first == "ball" else contact.first
                     if other == "floor":
                         landed_on = "floor"
@@ -520,10 +535,8 @@ class BaxterEmulator:
     def close(self) -> None:
         """Disconnect from pybullet; idempotent."""
         if self._client is not None and self._client >= 0:
-            try:
+            with contextlib.suppress(pb.error):
                 pb.disconnect(physicsClientId=self._client)
-            except pb.error:
-                pass
         self._client = None
 
     def __enter__(self) -> BaxterEmulator:

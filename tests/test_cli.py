@@ -1,0 +1,38 @@
+"""The `gpn-hil` console script, run as a user would."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "gpn_hil.cli", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_help_lists_the_commands() -> None:
+    result = _run("--help")
+    assert result.returncode == 0
+    assert "throw-demo" in result.stdout
+
+
+def test_throw_demo_writes_a_png(tmp_path: Path) -> None:
+    out = tmp_path / "demo.png"
+    result = _run("throw-demo", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "landed on floor" in result.stdout
+    difference_cm = float(result.stdout.split("difference ")[1].split(" cm")[0])
+    assert difference_cm < 2.0
+
+
+def test_throw_demo_refuses_a_bad_policy(tmp_path: Path) -> None:
+    out = tmp_path / "never.png"
+    bad = ["0"] * 14 + ["-1"]
+    result = _run("throw-demo", "--policy", *bad, "--out", str(out))
+    assert result.returncode == 2
+    assert "release_time" in result.stderr
+    assert not out.exists()
