@@ -85,7 +85,8 @@ class Contact:
         first: 'ball', 'floor', 'obstacle/<name>' or 'robot/<link>'.
         second: same naming.
         time: s since the start of motion when the contact was first seen.
-        position: (3,) a contact point on `first`, m.
+        position: (3,) a contact point on `first`, m. Only touching or penetrating points count
+            (Bullet also reports points a few millimetres apart).
     """
 
     kind: str
@@ -257,8 +258,8 @@ class BaxterEmulator:
                     allowed.add((a, b))
         pb.performCollisionDetection(physicsClientId=c)
         for point in pb.getContactPoints(self.robot, self.robot, physicsClientId=c):
-            a, b = sorted((point[3], point[4]))
-            allowed.add((a, b))
+            if point[8] <= 0.0:
+                allowed.add(tuple(sorted((point[3], point[4]))))
         for a, b in allowed:
             pb.setCollisionFilterPair(self.robot, self.robot, a, b, 0, physicsClientId=c)
         return frozenset((self._link_names[a], self._link_names[b]) for a, b in allowed)
@@ -475,6 +476,9 @@ class BaxterEmulator:
                 ball_t.append(t)
                 ball_p.append(self._ball_state[0])
             for point in pb.getContactPoints(physicsClientId=c):
+                # Bullet keeps manifold points up to a few mm *apart*; only touching counts.
+                if point[8] > 0.0:
+                    continue
                 key = (point[1], point[3], point[2], point[4])
                 if key in touching:
                     continue
