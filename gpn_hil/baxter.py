@@ -32,6 +32,7 @@ ROBOT_DATA_DISTRIBUTION = "example-robot-data"
 _SHARE_DIR = "cmeel.prefix/share/example-robot-data"
 _URDF_IN_SHARE = "robots/baxter_description/urdf/baxter.urdf"
 _PACKAGE_URL = "package://example-robot-data/"
+LEFT_ARM_JOINTS = tuple(name.replace("right_", "left_") for name in RIGHT_ARM_JOINTS)
 BASE_LINK = "base"
 TOOL_LINK = "right_gripper"
 PEDESTAL_LINK = "pedestal"
@@ -333,6 +334,20 @@ class BaxterModel:
         if tuple(moving) != RIGHT_ARM_JOINTS:
             raise ValueError(f"unexpected moving joints from base to {TOOL_LINK}: {moving}")
         return tuple(chain)
+
+    def frozen_joints(self) -> tuple[tuple[str, float], ...]:
+        """(name, position) of every movable joint that is not the right arm's, sorted by name.
+
+        Only the right arm moves during a throw: the left arm is held at its configured pose,
+        the head and both grippers' fingers at zero (fingers closed).
+        """
+        left = dict(zip(LEFT_ARM_JOINTS, self.config.left_arm_pose, strict=True))
+        movable = [
+            j.name
+            for j in self.joints.values()
+            if j.kind != "fixed" and j.name not in RIGHT_ARM_JOINTS
+        ]
+        return tuple((name, float(left.get(name, 0.0))) for name in sorted(movable))
 
     def base_transform(self) -> np.ndarray:
         """(4, 4) pose of the `base` link in the world frame."""

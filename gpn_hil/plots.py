@@ -15,13 +15,6 @@ from gpn_hil.obstacles import BoxObstacle
 from robot_emulator.world import ThrowResult
 
 
-def _box_outline(box: BoxObstacle) -> tuple[np.ndarray, np.ndarray]:
-    (cx, cy, _), (hx, hy, _) = box.center, box.half_extents
-    xs = np.array([cx - hx, cx + hx, cx + hx, cx - hx, cx - hx])
-    ys = np.array([cy - hy, cy - hy, cy + hy, cy + hy, cy - hy])
-    return xs, ys
-
-
 def plot_throws(
     results: list[ThrowResult],
     kinematics: ArmKinematics,
@@ -63,7 +56,7 @@ def plot_throws(
             ax3.scatter([x], [y], [0.0], color="magenta", s=20)
             ax2.scatter([x], [y], color="magenta", s=20, zorder=3)
     for box in obstacles:
-        ax2.fill(*_box_outline(box), color="0.6", alpha=0.6)
+        ax2.fill(*box.footprint().T, color="0.6", alpha=0.6)
     if targets is not None:
         ax2.scatter(targets[:, 0], targets[:, 1], marker="x", color="k", s=40, zorder=4)
     ax2.scatter([0], [0], marker="s", color="k", s=60, label="Baxter (facing +x)")

@@ -11,8 +11,9 @@ Modelling choices, and why:
   pybullet constraint would add spurious spring dynamics at release.
 - The ball never collides with the gripper it sits in (the fingers overlap it by design).
 - Pairs of robot links that are rigidly joined, joined by one joint, or already touching at the
-  start pose (the URDF's overlapping cylinders) never report self-contact: the same idea as the
-  "adjacent" and "default" collisions that the MoveIt setup assistant disables.
+  start pose (the URDF's overlapping cylinders) never report self-contact. The list comes from
+  `gpn_hil.robot_geometry`, so the python-fcl checker and the emulator share it.
+- Only the right arm moves: every other joint is frozen into a fixed joint at its hold pose.
 - The pedestal stands on the floor, so pedestal–floor contact is not reported.
 """
 
@@ -29,12 +30,10 @@ import pybullet as pb
 from gpn_hil.baxter import BaxterModel, resolved_urdf_path
 from gpn_hil.config import RIGHT_ARM_JOINTS
 from gpn_hil.obstacles import BoxObstacle
+from gpn_hil.robot_geometry import robot_geometry
 from gpn_hil.trajectory import JointTrajectory
 
 logger = logging.getLogger(__name__)
-
-LEFT_ARM_JOINTS = tuple(name.replace("right_", "left_") for name in RIGHT_ARM_JOINTS)
-GRIPPER_ROOT_LINK = "right_hand_link"
 
 
 @dataclass(frozen=True)
@@ -181,9 +180,15 @@ class BaxterEmulator:
         pb.setTimeStep(self._dt, physicsClientId=c)
         plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
         self.floor = pb.createMultiBody(0, plane, physicsClientId=c)
-        flags = pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_INERTIA_FROM_FILE
+        # Implicit cylinders: by default pybullet tessellates URDF cylinders into padded hulls,
+        # which makes them touch ~2 mm early compared with the exact shapes fcl checks.
+        flags = (
+            pb.URDF_USE_SELF_COLLISION
+            | pb.URDF_USE_INERTIA_FROM_FILE
+            | pb.URDF_USE_IMPLICIT_CYLINDER
+        )
         self.robot = pb.loadURDF(
-            str(resolved_urdf_path(self._frozen_joints())),
+            str(resolved_urdf_path(self.model.frozen_joints())),
             basePosition=[0, 0, self.model.base_height],
             useFixedBase=True,
             flags=flags,
@@ -191,14 +196,10 @@ class BaxterEmulator:
         )
         self._joint_index: dict[str, int] = {}
         self._link_names: dict[int, str] = {-1: "base"}
-        self._link_parent: dict[int, int] = {}
-        self._link_fixed: dict[int, bool] = {}
         for i in range(pb.getNumJoints(self.robot, physicsClientId=c)):
             info = pb.getJointInfo(self.robot, i, physicsClientId=c)
             self._joint_index[info[1].decode()] = i
             self._link_names[i] = info[12].decode()
-            self._link_parent[i] = info[16]
-            self._link_fixed[i] = info[2] == pb.JOINT_FIXED
         self._link_index = {name: i for i, name in self._link_names.items()}
         self._arm = [self._joint_index[n] for n in RIGHT_ARM_JOINTS]
         self._tool = self._link_index["right_gripper"]
@@ -207,62 +208,26 @@ class BaxterEmulator:
         sphere = pb.createCollisionShape(pb.GEOM_SPHERE, radius=ball_cfg.radius, physicsClientId=c)
         self.ball = pb.createMultiBody(ball_cfg.mass, sphere, physicsClientId=c)
         pb.changeDynamics(self.ball, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
-        for link in self._gripper_links():
-            pb.setCollisionFilterPair(self.ball, self.robot, -1, link, 0, physicsClientId=c)
         pb.setCollisionFilterPair(
             self.floor, self.robot, -1, self._link_index["pedestal"], 0, physicsClientId=c
         )
         self._reset_robot(self.model.start_pose)
-        self.allowed_self_contacts = self._disable_allowed_pairs()
+        self.allowed_self_contacts = self._disable_allowed_pairs()  # sorted link-name pairs
         self._forces = self._motor_forces()
 
-    def _frozen_joints(self) -> tuple[tuple[str, float], ...]:
-        # Only the right arm moves during a throw: the left arm is frozen at its hold pose, the
-        # head and both grippers' fingers at zero (closed).
-        left = dict(zip(LEFT_ARM_JOINTS, self.model.config.left_arm_pose, strict=True))
-        movable = [
-            j.name
-            for j in self.model.joints.values()
-            if j.kind != "fixed" and j.name not in RIGHT_ARM_JOINTS
-        ]
-        return tuple((name, float(left.get(name, 0.0))) for name in sorted(movable))
-
-    def _gripper_links(self) -> list[int]:
-        root = self._link_index[GRIPPER_ROOT_LINK]
-        links = []
-        for link in self._link_names:
-            walk = link
-            while walk not in (-1, root):
-                walk = self._link_parent[walk]
-            if walk == root:
-                links.append(link)
-        return links
-
-    def _rigid_root(self, link: int) -> int:
-        while link != -1 and self._link_fixed[link]:
-            link = self._link_parent[link]
-        return link
-
     def _disable_allowed_pairs(self) -> frozenset[tuple[str, str]]:
-        c = self._client
-        links = list(self._link_names)
-        allowed: set[tuple[int, int]] = set()
-        for a in links:
-            for b in links:
-                if a >= b:
-                    continue
-                ra, rb = self._rigid_root(a), self._rigid_root(b)
-                adjacent = ra == rb or (ra != -1 and self._rigid_root(self._link_parent[ra]) == rb)
-                adjacent = adjacent or (rb != -1 and self._rigid_root(self._link_parent[rb]) == ra)
-                if adjacent:
-                    allowed.add((a, b))
-        pb.performCollisionDetection(physicsClientId=c)
-        for point in pb.getContactPoints(self.robot, self.robot, physicsClientId=c):
-            if point[8] <= 0.0:
-                allowed.add(tuple(sorted((point[3], point[4]))))
-        for a, b in allowed:
-            pb.setCollisionFilterPair(self.robot, self.robot, a, b, 0, physicsClientId=c)
-        return frozenset((self._link_names[a], self._link_names[b]) for a, b in allowed)
+        geometry = robot_geometry(self.model)
+        index = self._link_index
+        for a, b in geometry.allowed:
+            if a in index and b in index:
+                pb.setCollisionFilterPair(
+                    self.robot, self.robot, index[a], index[b], 0, physicsClientId=self._client
+                )
+        for link in geometry.gripper_links:
+            pb.setCollisionFilterPair(
+                self.ball, self.robot, -1, index[link], 0, physicsClientId=self._client
+            )
+        return geometry.allowed
 
     def _motor_forces(self) -> np.ndarray:
         if self.config.motor_force_limits is not None:
@@ -301,7 +266,13 @@ class BaxterEmulator:
             shape = pb.createCollisionShape(
                 pb.GEOM_BOX, halfExtents=list(box.half_extents), physicsClientId=c
             )
-            body = pb.createMultiBody(0, shape, basePosition=list(box.center), physicsClientId=c)
+            body = pb.createMultiBody(
+                0,
+                shape,
+                basePosition=list(box.center),
+                baseOrientation=pb.getQuaternionFromEuler([0.0, 0.0, box.yaw]),
+                physicsClientId=c,
+            )
             self._obstacles[body] = box.name
         # Every throw restores this snapshot (robot at the start pose, ball in hand), which also
         # clears the contact caches, so a throw does not depend on the one before it.

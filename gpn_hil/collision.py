@@ -1,0 +1,401 @@
+"""Collision checking of whole throws with python-fcl: the arm's sweep and the ball's flight.
+
+One check covers, along the whole trajectory (approach, release, follow-through, flight):
+robot self-collision, robot vs obstacles, robot vs floor, the held ball vs robot/obstacles/floor,
+and the ball in flight vs robot and obstacles until it touches the floor. It reports which pair
+collides and when, using the same geometry and allowed pairs as the emulator
+(`gpn_hil.robot_geometry`).
+
+How: the trajectory is sampled every `check_period` s. A numpy broadphase bounds each moving
+shape by a sphere swept over a window of samples and tests it against the world boxes of static
+shapes and the swept spheres of other moving shapes; only the (sample, pair) candidates that
+survive a per-sample bounding test go to fcl's exact narrowphase, in time order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+
+from gpn_hil.ballistics import flight_to_floor
+from gpn_hil.baxter import TOOL_LINK, BaxterModel
+from gpn_hil.obstacles import BoxObstacle
+from gpn_hil.retiming import RetimedThrow
+from gpn_hil.robot_geometry import RobotGeometry, robot_geometry
+from gpn_hil.trajectory import JointTrajectory
+
+BALL = "ball"
+# Motion between samples is bounded from the samples themselves; this factor covers the part of
+# the motion between two samples that a straight line between them does not.
+_ADVANCE_SAFETY = 1.5
+
+
+@dataclass(frozen=True)
+class CollisionEvent:
+    """The first moment two things touch.
+
+    Attributes:
+        kind: 'robot-self', 'robot-obstacle', 'robot-floor', 'ball-robot', 'ball-obstacle' or
+            'ball-floor' (the held ball touching the floor before release).
+        first, second: 'ball', 'floor', 'robot/<link>' or 'obstacle/<name>' (same names as the
+            emulator's contact report).
+        time: s from the start of motion (a sample time of the check).
+    """
+
+    kind: str
+    first: str
+    second: str
+    time: float
+
+
+@dataclass(frozen=True)
+class CollisionReport:
+    """Result of checking one throw.
+
+    Attributes:
+        events: collisions found, in time order (only the first if the check stopped there).
+        landing_time: when the ball touches the floor, s from the start of motion.
+        samples: how many trajectory samples were checked.
+    """
+
+    events: tuple[CollisionEvent, ...]
+    landing_time: float
+    samples: int
+
+    @property
+    def collision_free(self) -> bool:
+        """True when nothing but the landing touches anything."""
+        return not self.events
+
+    @property
+    def first(self) -> CollisionEvent | None:
+        """The earliest collision, or None."""
+        return self.events[0] if self.events else None
+
+
+@dataclass
+class _Shapes:
+    names: list[str]
+    objects: list[fcl.CollisionObject]
+    origins: list[np.ndarray]
+
+
+class CollisionChecker:
+    """Checks throws against self-collision, known obstacles and the floor.
+
+    Args:
+        model: the Baxter model.
+        obstacles: known boxes in the world.
+        check_period: spacing of checked samples, s. At 10 ms the verdict agrees with the
+            emulator's 1 kHz contact report as often as at 4 ms (99.0 % of 300 random plans,
+            `benchmarks/collision_agreement.py`) at 60 % of the cost.
+        window: samples per broadphase window.
+    """
+
+    def __init__(
+        self,
+        model: BaxterModel,
+        obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle] = (),
+        check_period: float = 0.01,
+        window: int = 6,
+    ) -> None:
+        self.model = model
+        self.check_period = check_period
+        self.window = window
+        self.geometry: RobotGeometry = robot_geometry(model)
+        kin = self.geometry.kinematics
+        self._kin = kin
+        self._tool_driver = kin.driver[TOOL_LINK]
+        ball_offset = np.asarray(model.config.ball.offset_in_gripper, float)
+        self._ball_local = (kin.offset[TOOL_LINK] @ np.r_[ball_offset, 1.0])[:3]
+        self._ball_radius = model.ball_radius
+        self._request = fcl.CollisionRequest()
+
+        moving = [s for s in self.geometry.shapes if kin.driver[s.link] >= 0]
+        static = [s for s in self.geometry.shapes if kin.driver[s.link] < 0]
+        # Moving shapes: robot shapes on the arm, then the ball (index -1).
+        self._m_driver = np.array([kin.driver[s.link] for s in moving] + [self._tool_driver])
+        self._m_center = np.array(
+            [(kin.offset[s.link] @ np.r_[s.center, 1.0])[:3] for s in moving] + [self._ball_local]
+        )
+        self._m_radius = np.array([s.radius for s in moving] + [self._ball_radius])
+        self._m_links = [s.link for s in moving] + [BALL]
+        self._moving = _Shapes(
+            names=[f"robot/{s.link}" for s in moving] + [BALL],
+            objects=[fcl.CollisionObject(s.fcl_geometry(), fcl.Transform()) for s in moving]
+            + [fcl.CollisionObject(fcl.Sphere(self._ball_radius), fcl.Transform())],
+            origins=[kin.offset[s.link] @ s.origin for s in moving] + [None],
+        )
+        self._floor = fcl.CollisionObject(fcl.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0))
+        self._static_robot = static
+        self.set_obstacles(obstacles)
+
+    def set_obstacles(self, obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle]) -> None:
+        """Replace the known obstacles."""
+        kin = self._kin
+        lows, highs, names, objects, links = [], [], [], [], []
+        for shape in self._static_robot:
+            pose = kin.link_pose(shape.link) @ shape.origin
+            obj = fcl.CollisionObject(
+                shape.fcl_geometry(), fcl.Transform(pose[:3, :3], pose[:3, 3])
+            )
+            center = (kin.link_pose(shape.link) @ np.r_[shape.center, 1.0])[:3]
+            if shape.kind == "convex":
+                world = shape.vertices @ pose[:3, :3].T + pose[:3, 3]
+                low, high = world.min(axis=0), world.max(axis=0)
+            else:
+                low, high = center - shape.radius, center + shape.radius
+            lows.append(low)
+            highs.append(high)
+            names.append(f"robot/{shape.link}")
+            objects.append(obj)
+            links.append(shape.link)
+        for box in obstacles:
+            low, high = box.aabb()
+            obj = fcl.CollisionObject(
+                fcl.Box(*(2 * np.asarray(box.half_extents))),
+                fcl.Transform(box.rotation(), np.asarray(box.center)),
+            )
+            lows.append(low)
+            highs.append(high)
+            names.append(f"obstacle/{box.name}")
+            objects.append(obj)
+            links.append(None)
+        self.obstacles = tuple(obstacles)
+        self._s_low = np.array(lows).reshape(-1, 3)
+        self._s_high = np.array(highs).reshape(-1, 3)
+        self._static = _Shapes(names, objects, [None] * len(objects))
+        self._s_links = links
+        # Which moving × static pairs can collide at all.
+        gripper = self.geometry.gripper_links
+        allowed = np.zeros((len(self._m_links), len(links)), dtype=bool)
+        for i, a in enumerate(self._m_links):
+            for j, b in enumerate(links):
+                if b is None:
+                    continue
+                if a == BALL:
+                    allowed[i, j] = b in gripper
+                else:
+                    allowed[i, j] = self.geometry.is_allowed(a, b)
+        self._ms_check = ~allowed
+        pairs = []
+        for i, a in enumerate(self._m_links):
+            for j in range(i + 1, len(self._m_links)):
+                b = self._m_links[j]
+                if b == BALL:
+                    if a not in gripper:
+                        pairs.append((i, j))
+                elif not self.geometry.is_allowed(a, b):
+                    pairs.append((i, j))
+        self._mm_pairs = np.array(pairs, dtype=int).reshape(-1, 2)
+
+    # -- helpers --------------------------------------------------------------------------------
+
+    def _kind(self, a: str, b: str) -> str:
+        roles = sorted(
+            (n.split("/")[0] for n in (a, b)), key=["ball", "robot", "floor", "obstacle"].index
+        )
+        return "robot-self" if roles == ["robot", "robot"] else "-".join(roles)
+
+    def _moving_transform(self, index: int, frames: np.ndarray, ball: np.ndarray) -> fcl.Transform:
+        if self._m_links[index] == BALL:
+            return fcl.Transform(np.eye(3), ball)
+        pose = frames[self._m_driver[index]] @ self._moving.origins[index]
+        return fcl.Transform(pose[:3, :3], pose[:3, 3])
+
+    # -- checking -------------------------------------------------------------------------------
+
+    def check(
+        self,
+        throw: RetimedThrow | tuple[JointTrajectory, float],
+        stop_at_first: bool = True,
+    ) -> CollisionReport:
+        """Check one throw from start to the ball's touchdown.
+
+        Args:
+            throw: a `RetimedThrow`, or (trajectory, release_time).
+            stop_at_first: return as soon as the earliest collision is known.
+
+        Returns:
+            `CollisionReport`.
+        """
+        if isinstance(throw, RetimedThrow):
+            trajectory, release_time = throw.trajectory, throw.release_time
+        else:
+            trajectory, release_time = throw
+        h = self.check_period
+        # Release state from the commanded release sample.
+        q_r = np.array(
+            [
+                np.interp(release_time, trajectory.times, trajectory.positions[:, j])
+                for j in range(7)
+            ]
+        )
+        qd_r = np.array(
+            [
+                np.interp(release_time, trajectory.times, trajectory.velocities[:, j])
+                for j in range(7)
+            ]
+        )
+        frames_r = self._kin.joint_frames(q_r[None])[0]
+        tool_r = frames_r[self._tool_driver]
+        ball_r = tool_r[:3, :3] @ self._ball_local + tool_r[:3, 3]
+        lever = ball_r[None, :] - frames_r[:, :3, 3]
+        axes = np.einsum("kij,kj->ki", frames_r[:, :3, :3], np.array(self._kin._axes))
+        ball_v = np.cross(axes, lever).T @ qd_r
+        _, flight = flight_to_floor(
+            ball_r[None], ball_v[None], self._ball_radius, self.model.config.gravity
+        )
+        landing_time = release_time + float(flight[0])
+
+        end = max(trajectory.duration, landing_time)
+        times = np.arange(0.0, end + h, h)
+        times = np.unique(np.concatenate([times[times < end], [release_time, end]]))
+        index = np.clip(
+            np.searchsorted(trajectory.times, times, side="right") - 1, 0, len(trajectory.times) - 2
+        )
+        span = trajectory.times[index + 1] - trajectory.times[index]
+        frac = np.clip((times - trajectory.times[index]) / span, 0.0, 1.0)[:, None]
+        q = trajectory.positions[index] * (1 - frac) + trajectory.positions[index + 1] * frac
+        frames = self._kin.joint_frames(q)  # (M, 7, 4, 4)
+
+        # Ball centre: held until release, ballistic after, gone after touchdown.
+        tool = frames[:, self._tool_driver]
+        ball = np.einsum("mij,j->mi", tool[:, :3, :3], self._ball_local) + tool[:, :3, 3]
+        free = times > release_time
+        dt = times[free] - release_time
+        ball[free] = ball_r + ball_v * dt[:, None]
+        ball[free, 2] -= 0.5 * self.model.config.gravity * dt**2
+        active = np.ones((len(times), len(self._m_links)), dtype=bool)
+        active[times >= landing_time - 1e-9, -1] = False
+
+        driven = frames[:, self._m_driver]  # (M, S, 4, 4)
+        centers = (driven[..., :3, :3] @ self._m_center[:, :, None])[..., 0] + driven[..., :3, 3]
+        centers[:, -1] = ball
+        radii = self._m_radius
+
+        # Motion bound per shape between samples: |Δc| + r·Δθ (Δθ: rotation of its link).
+        rotations = frames[..., :3, :3]
+        cos_angle = ((rotations[:-1] * rotations[1:]).sum(axis=(-1, -2)) - 1.0) / 2.0
+        turn = np.arccos(np.clip(cos_angle, -1.0, 1.0))[:, self._m_driver]
+        step_motion = np.linalg.norm(np.diff(centers, axis=0), axis=-1) + radii * turn
+        step_motion[:, -1] = np.linalg.norm(np.diff(ball, axis=0), axis=-1)
+        travel = np.vstack([np.zeros((1, len(radii))), np.cumsum(step_motion, axis=0)])
+
+        candidates = self._broadphase(centers, radii, active)
+        events = self._narrowphase(candidates, times, frames, ball, free, travel, stop_at_first)
+        return CollisionReport(tuple(events), landing_time, len(times))
+
+    def _broadphase(
+        self, centers: np.ndarray, radii: np.ndarray, active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Candidate (sample, moving shape, partner, kind) as four int arrays.
+
+        kind: 0 static partner (robot link or obstacle), 1 moving partner, 2 the floor.
+        """
+        m_count, s_count = centers.shape[:2]
+        w = self.window
+        pad = (-m_count) % w
+        padded = np.concatenate([centers, np.repeat(centers[-1:], pad, axis=0)])
+        windows = padded.reshape(-1, w, s_count, 3)
+        wc = windows.mean(axis=1)  # (Wn, S, 3)
+        wr = radii + np.linalg.norm(windows - wc[:, None], axis=-1).max(axis=1)  # (Wn, S)
+        act = np.concatenate([active, np.repeat(active[-1:], pad, axis=0)])
+        wact = act.reshape(-1, w, s_count).any(axis=1)
+        parts = []
+
+        def fine(window_index: np.ndarray, shape: np.ndarray, partner: np.ndarray, kind: int):
+            # Expand window candidates to their samples; keep those whose own bound touches.
+            steps = (window_index[:, None] * w + np.arange(w)[None, :]).ravel()
+            shape, partner = np.repeat(shape, w), np.repeat(partner, w)
+            keep = steps < m_count
+            steps, shape, partner = steps[keep], shape[keep], partner[keep]
+            keep = active[steps, shape]
+            steps, shape, partner = steps[keep], shape[keep], partner[keep]
+            c = centers[steps, shape]
+            if kind == 0:
+                gap = np.maximum(self._s_low[partner] - c, 0) + np.maximum(
+                    c - self._s_high[partner], 0
+                )
+                near = np.linalg.norm(gap, axis=1) <= radii[shape]
+            elif kind == 1:
+                d = np.linalg.norm(c - centers[steps, partner], axis=1)
+                near = active[steps, partner] & (d <= radii[shape] + radii[partner])
+            else:
+                near = c[:, 2] <= radii[shape]
+            parts.append((steps[near], shape[near], partner[near], np.full(near.sum(), kind)))
+
+        gap = np.maximum(self._s_low[None, None] - wc[:, :, None], 0) + np.maximum(
+            wc[:, :, None] - self._s_high[None, None], 0
+        )
+        near = (np.linalg.norm(gap, axis=-1) <= wr[:, :, None]) & self._ms_check & wact[..., None]
+        fine(*np.nonzero(near), 0)
+        if len(self._mm_pairs):
+            a, b = self._mm_pairs[:, 0], self._mm_pairs[:, 1]
+            d = np.linalg.norm(wc[:, a] - wc[:, b], axis=-1)
+            wi, pi = np.nonzero((d <= wr[:, a] + wr[:, b]) & wact[:, a] & wact[:, b])
+            fine(wi, a[pi], b[pi], 1)
+        wi, si = np.nonzero((wc[:, :, 2] <= wr) & wact)
+        fine(wi, si, np.zeros_like(si), 2)
+        return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
+
+    def _narrowphase(
+        self,
+        candidates: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        times: np.ndarray,
+        frames: np.ndarray,
+        ball: np.ndarray,
+        free: np.ndarray,
+        travel: np.ndarray,
+        stop_at_first: bool,
+    ) -> list[CollisionEvent]:
+        # Conservative advancement per pair: an fcl distance d at sample m means the pair cannot
+        # touch before the shapes together have moved d, so candidate samples up to there are
+        # skipped. `travel` (M, S) is each moving shape's cumulative motion bound.
+        steps, shapes, partners, kinds = candidates
+        ball_index = len(self._m_links) - 1
+        keep = ~((kinds == 2) & (shapes == ball_index) & free[steps])
+        steps, shapes, partners, kinds = steps[keep], shapes[keep], partners[keep], kinds[keep]
+        order = np.lexsort((steps, partners, shapes, kinds))
+        steps, shapes, partners, kinds = steps[order], shapes[order], partners[order], kinds[order]
+        key = (kinds * len(self._m_links) + shapes) * (len(self._static.names) + 64) + partners
+        groups = np.split(np.arange(len(key)), np.flatnonzero(np.diff(key)) + 1) if len(key) else []
+        events: list[CollisionEvent] = []
+        best = np.inf
+        request, result_type = fcl.DistanceRequest(), fcl.DistanceResult
+        for group in groups:
+            shape, partner, kind = int(shapes[group[0]]), int(partners[group[0]]), kinds[group[0]]
+            steps_arr = steps[group]
+            moved = travel[:, shape] + (travel[:, partner] if kind == 1 else 0.0)
+            moving_obj = self._moving.objects[shape]
+            if kind == 0:
+                other, other_name = self._static.objects[partner], self._static.names[partner]
+            elif kind == 1:
+                other, other_name = self._moving.objects[partner], self._moving.names[partner]
+            else:
+                other, other_name = self._floor, "floor"
+            i = 0
+            while i < len(steps_arr):
+                step = int(steps_arr[i])
+                if stop_at_first and times[step] >= best:
+                    break
+                moving_obj.setTransform(self._moving_transform(shape, frames[step], ball[step]))
+                if kind == 1:
+                    other.setTransform(self._moving_transform(partner, frames[step], ball[step]))
+                gap = fcl.distance(moving_obj, other, request, result_type())
+                if gap <= 0.0:
+                    name = self._moving.names[shape]
+                    events.append(
+                        CollisionEvent(
+                            self._kind(name, other_name), name, other_name, float(times[step])
+                        )
+                    )
+                    best = min(best, float(times[step]))
+                    break
+                reach = moved[step] + gap / _ADVANCE_SAFETY
+                next_step = int(np.searchsorted(moved, reach, side="left"))
+                i = int(np.searchsorted(steps_arr, max(next_step, step + 1), side="left"))
+        events.sort(key=lambda e: e.time)
+        return events[:1] if stop_at_first else events
