@@ -14,6 +14,7 @@ survive a per-sample bounding test go to fcl's exact narrowphase, in time order.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import fcl
@@ -79,7 +80,6 @@ class CollisionReport:
 class _Shapes:
     names: list[str]
     objects: list[fcl.CollisionObject]
-    origins: list[np.ndarray]
 
 
 class CollisionChecker:
@@ -108,6 +108,7 @@ class CollisionChecker:
         kin = self.geometry.kinematics
         self._kin = kin
         self._tool_driver = kin.driver[TOOL_LINK]
+        self._axes = np.array(kin._axes)
         ball_offset = np.asarray(model.config.ball.offset_in_gripper, float)
         self._ball_local = (kin.offset[TOOL_LINK] @ np.r_[ball_offset, 1.0])[:3]
         self._ball_radius = model.ball_radius
@@ -126,8 +127,9 @@ class CollisionChecker:
             names=[f"robot/{s.link}" for s in moving] + [BALL],
             objects=[fcl.CollisionObject(s.fcl_geometry(), fcl.Transform()) for s in moving]
             + [fcl.CollisionObject(fcl.Sphere(self._ball_radius), fcl.Transform())],
-            origins=[kin.offset[s.link] @ s.origin for s in moving] + [None],
         )
+        # Shape pose in its driving joint's frame; the ball's is set per sample.
+        self._m_origin = np.array([kin.offset[s.link] @ s.origin for s in moving] + [np.eye(4)])
         self._floor = fcl.CollisionObject(fcl.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0))
         self._static_robot = static
         self.set_obstacles(obstacles)
@@ -166,7 +168,7 @@ class CollisionChecker:
         self.obstacles = tuple(obstacles)
         self._s_low = np.array(lows).reshape(-1, 3)
         self._s_high = np.array(highs).reshape(-1, 3)
-        self._static = _Shapes(names, objects, [None] * len(objects))
+        self._static = _Shapes(names, objects)
         self._s_links = links
         # Which moving × static pairs can collide at all.
         gripper = self.geometry.gripper_links
@@ -199,12 +201,6 @@ class CollisionChecker:
         )
         return "robot-self" if roles == ["robot", "robot"] else "-".join(roles)
 
-    def _moving_transform(self, index: int, frames: np.ndarray, ball: np.ndarray) -> fcl.Transform:
-        if self._m_links[index] == BALL:
-            return fcl.Transform(np.eye(3), ball)
-        pose = frames[self._m_driver[index]] @ self._moving.origins[index]
-        return fcl.Transform(pose[:3, :3], pose[:3, 3])
-
     # -- checking -------------------------------------------------------------------------------
 
     def check(
@@ -226,33 +222,10 @@ class CollisionChecker:
         else:
             trajectory, release_time = throw
         h = self.check_period
-        # Release state from the commanded release sample.
-        q_r = np.array(
-            [
-                np.interp(release_time, trajectory.times, trajectory.positions[:, j])
-                for j in range(7)
-            ]
-        )
-        qd_r = np.array(
-            [
-                np.interp(release_time, trajectory.times, trajectory.velocities[:, j])
-                for j in range(7)
-            ]
-        )
-        frames_r = self._kin.joint_frames(q_r[None])[0]
-        tool_r = frames_r[self._tool_driver]
-        ball_r = tool_r[:3, :3] @ self._ball_local + tool_r[:3, 3]
-        lever = ball_r[None, :] - frames_r[:, :3, 3]
-        axes = np.einsum("kij,kj->ki", frames_r[:, :3, :3], np.array(self._kin._axes))
-        ball_v = np.cross(axes, lever).T @ qd_r
-        _, flight = flight_to_floor(
-            ball_r[None], ball_v[None], self._ball_radius, self.model.config.gravity
-        )
-        landing_time = release_time + float(flight[0])
-
-        end = max(trajectory.duration, landing_time)
-        times = np.arange(0.0, end + h, h)
-        times = np.unique(np.concatenate([times[times < end], [release_time, end]]))
+        # Arm samples on a regular grid plus the release instant and the end of motion.
+        duration = trajectory.duration
+        times = np.arange(0.0, duration, h)
+        times = np.unique(np.concatenate([times, [release_time, duration]]))
         index = np.clip(
             np.searchsorted(trajectory.times, times, side="right") - 1, 0, len(trajectory.times) - 2
         )
@@ -260,6 +233,28 @@ class CollisionChecker:
         frac = np.clip((times - trajectory.times[index]) / span, 0.0, 1.0)[:, None]
         q = trajectory.positions[index] * (1 - frac) + trajectory.positions[index + 1] * frac
         frames = self._kin.joint_frames(q)  # (M, 7, 4, 4)
+
+        # Release state: ball centre and the Jacobian times the commanded release velocity.
+        frames_r = frames[int(np.searchsorted(times, release_time))]
+        qd_r = np.array(
+            [
+                np.interp(release_time, trajectory.times, trajectory.velocities[:, j])
+                for j in range(7)
+            ]
+        )
+        tool_r = frames_r[self._tool_driver]
+        ball_r = tool_r[:3, :3] @ self._ball_local + tool_r[:3, 3]
+        lever = ball_r[None, :] - frames_r[:, :3, 3]
+        axes = np.einsum("kij,kj->ki", frames_r[:, :3, :3], self._axes)
+        ball_v = np.cross(axes, lever).T @ qd_r
+        _, flight = flight_to_floor(
+            ball_r[None], ball_v[None], self._ball_radius, self.model.config.gravity
+        )
+        landing_time = release_time + float(flight[0])
+        if landing_time > duration:  # the arm rests at its final pose while the ball flies on
+            extra = np.append(np.arange(duration + h, landing_time, h), landing_time)
+            times = np.concatenate([times, extra])
+            frames = np.concatenate([frames, np.repeat(frames[-1:], len(extra), axis=0)])
 
         # Ball centre: held until release, ballistic after, gone after touchdown.
         tool = frames[:, self._tool_driver]
@@ -285,7 +280,11 @@ class CollisionChecker:
         travel = np.vstack([np.zeros((1, len(radii))), np.cumsum(step_motion, axis=0)])
 
         candidates = self._broadphase(centers, radii, active)
-        events = self._narrowphase(candidates, times, frames, ball, free, travel, stop_at_first)
+        # World pose of every moving shape at every sample (the ball: a translation).
+        poses = driven @ self._m_origin
+        poses[:, -1, :3, :3] = np.eye(3)
+        poses[:, -1, :3, 3] = ball
+        events = self._narrowphase(candidates, times, poses, free, travel, stop_at_first)
         return CollisionReport(tuple(events), landing_time, len(times))
 
     def _broadphase(
@@ -327,11 +326,21 @@ class CollisionChecker:
                 near = c[:, 2] <= radii[shape]
             parts.append((steps[near], shape[near], partner[near], np.full(near.sum(), kind)))
 
-        gap = np.maximum(self._s_low[None, None] - wc[:, :, None], 0) + np.maximum(
-            wc[:, :, None] - self._s_high[None, None], 0
+        # Whole-arm box per window first: most static shapes (obstacle cells, the left arm) are
+        # far from the right arm most of the time.
+        arm_low = np.where(wact[..., None], wc - wr[..., None], np.inf).min(axis=1)  # (Wn, 3)
+        arm_high = np.where(wact[..., None], wc + wr[..., None], -np.inf).max(axis=1)
+        overlap = (
+            (arm_low[:, None] <= self._s_high[None]) & (arm_high[:, None] >= self._s_low[None])
+        ).all(axis=-1)
+        wi, oi = np.nonzero(overlap)  # (K,) window and static-shape pairs worth a closer look
+        c, r = wc[wi], wr[wi]  # (K, S, 3), (K, S)
+        gap = np.maximum(self._s_low[oi][:, None] - c, 0) + np.maximum(
+            c - self._s_high[oi][:, None], 0
         )
-        near = (np.linalg.norm(gap, axis=-1) <= wr[:, :, None]) & self._ms_check & wact[..., None]
-        fine(*np.nonzero(near), 0)
+        near = (np.linalg.norm(gap, axis=-1) <= r) & self._ms_check[:, oi].T & wact[wi]
+        k, si = np.nonzero(near)
+        fine(wi[k], si, oi[k], 0)
         if len(self._mm_pairs):
             a, b = self._mm_pairs[:, 0], self._mm_pairs[:, 1]
             d = np.linalg.norm(wc[:, a] - wc[:, b], axis=-1)
@@ -345,8 +354,7 @@ class CollisionChecker:
         self,
         candidates: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
         times: np.ndarray,
-        frames: np.ndarray,
-        ball: np.ndarray,
+        poses: np.ndarray,
         free: np.ndarray,
         travel: np.ndarray,
         stop_at_first: bool,
@@ -367,8 +375,8 @@ class CollisionChecker:
         request, result_type = fcl.DistanceRequest(), fcl.DistanceResult
         for group in groups:
             shape, partner, kind = int(shapes[group[0]]), int(partners[group[0]]), kinds[group[0]]
-            steps_arr = steps[group]
-            moved = travel[:, shape] + (travel[:, partner] if kind == 1 else 0.0)
+            group_steps = steps[group].tolist()
+            moved = (travel[:, shape] + (travel[:, partner] if kind == 1 else 0.0)).tolist()
             moving_obj = self._moving.objects[shape]
             if kind == 0:
                 other, other_name = self._static.objects[partner], self._static.names[partner]
@@ -377,13 +385,15 @@ class CollisionChecker:
             else:
                 other, other_name = self._floor, "floor"
             i = 0
-            while i < len(steps_arr):
-                step = int(steps_arr[i])
+            while i < len(group_steps):
+                step = group_steps[i]
                 if stop_at_first and times[step] >= best:
                     break
-                moving_obj.setTransform(self._moving_transform(shape, frames[step], ball[step]))
+                pose = poses[step, shape]
+                moving_obj.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))
                 if kind == 1:
-                    other.setTransform(self._moving_transform(partner, frames[step], ball[step]))
+                    pose = poses[step, partner]
+                    other.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))
                 gap = fcl.distance(moving_obj, other, request, result_type())
                 if gap <= 0.0:
                     name = self._moving.names[shape]
@@ -394,8 +404,7 @@ class CollisionChecker:
                     )
                     best = min(best, float(times[step]))
                     break
-                reach = moved[step] + gap / _ADVANCE_SAFETY
-                next_step = int(np.searchsorted(moved, reach, side="left"))
-                i = int(np.searchsorted(steps_arr, max(next_step, step + 1), side="left"))
+                next_step = bisect.bisect_left(moved, moved[step] + gap / _ADVANCE_SAFETY)
+                i = bisect.bisect_left(group_steps, max(next_step, step + 1), i + 1)
         events.sort(key=lambda e: e.time)
         return events[:1] if stop_at_first else events
