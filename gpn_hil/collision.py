@@ -23,6 +23,7 @@ import numpy as np
 from gpn_hil.ballistics import flight_to_floor
 from gpn_hil.baxter import TOOL_LINK, BaxterModel
 from gpn_hil.obstacles import BoxObstacle
+from gpn_hil.policy import VELOCITIES
 from gpn_hil.retiming import RetimedThrow
 from gpn_hil.robot_geometry import RobotGeometry, robot_geometry
 from gpn_hil.trajectory import JointTrajectory
@@ -217,31 +218,23 @@ class CollisionChecker:
         Returns:
             `CollisionReport`.
         """
+        h = self.check_period
         if isinstance(throw, RetimedThrow):
-            trajectory, release_time = throw.trajectory, throw.release_time
+            release_time, duration = throw.release_time, throw.duration
         else:
             trajectory, release_time = throw
-        h = self.check_period
-        # Arm samples on a regular grid plus the release instant and the end of motion.
-        duration = trajectory.duration
-        times = np.arange(0.0, duration, h)
-        times = np.unique(np.concatenate([times, [release_time, duration]]))
-        index = np.clip(
-            np.searchsorted(trajectory.times, times, side="right") - 1, 0, len(trajectory.times) - 2
-        )
-        span = trajectory.times[index + 1] - trajectory.times[index]
-        frac = np.clip((times - trajectory.times[index]) / span, 0.0, 1.0)[:, None]
-        q = trajectory.positions[index] * (1 - frac) + trajectory.positions[index + 1] * frac
+            duration = trajectory.duration
+        times = np.unique(np.concatenate([np.arange(0.0, duration, h), [release_time, duration]]))
+        if isinstance(throw, RetimedThrow):
+            # ruckig's profiles sampled exactly at the check times; no control-rate samples.
+            q, qd_r = throw.sample(times)[0], throw.policy[VELOCITIES]
+        else:
+            q = trajectory.interpolate(times)[0]
+            qd_r = trajectory.interpolate(np.array([release_time]))[1][0]
         frames = self._kin.joint_frames(q)  # (M, 7, 4, 4)
 
         # Release state: ball centre and the Jacobian times the commanded release velocity.
         frames_r = frames[int(np.searchsorted(times, release_time))]
-        qd_r = np.array(
-            [
-                np.interp(release_time, trajectory.times, trajectory.velocities[:, j])
-                for j in range(7)
-            ]
-        )
         tool_r = frames_r[self._tool_driver]
         ball_r = tool_r[:3, :3] @ self._ball_local + tool_r[:3, 3]
         lever = ball_r[None, :] - frames_r[:, :3, 3]

@@ -7,14 +7,18 @@ state (θ_T, θ̇_T, θ̈ = 0), under Baxter's velocity, acceleration and jerk l
 last t_T: when such a trajectory exists within t_T the release instant is kept at t_T, otherwise
 ruckig's shortest duration is used and reported as the new release instant. The landing depends
 only on the release state, so both reach the policy's landing point. A follow-through then brings
-the arm to rest. A policy is refused when a segment would leave the joint range.
+the arm to rest. A policy is refused when either segment would leave the joint range, found from
+the exact extrema of ruckig's piecewise-cubic profiles.
 
-Sampling evaluates ruckig's piecewise-cubic profiles in numpy, all joints and samples at once.
+Sampling evaluates those profiles in closed form in numpy, all joints and samples at once, and
+only when asked: a planner checks many candidates at a coarse period and samples the one it sends
+at the control period.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
@@ -29,63 +33,147 @@ class RetimingRefusedError(ValueError):
 
 
 @dataclass(frozen=True)
+class _Profiles:
+    """Seven constant-jerk phases per DOF of one ruckig trajectory, as (D, 7) arrays."""
+
+    starts: np.ndarray
+    durations: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    j: np.ndarray
+    duration: float
+
+    @classmethod
+    def of(cls, trajectory: Trajectory) -> _Profiles:
+        profiles = trajectory.profiles[0]
+        if any(p.brake.duration > 0.0 for p in profiles):
+            raise RuntimeError("ruckig brake pre-trajectory: the start state exceeds the limits")
+        durations = np.array([p.t for p in profiles])
+        starts = np.concatenate([np.zeros((len(profiles), 1)), np.cumsum(durations, 1)[:, :6]], 1)
+        return cls(
+            starts=starts,
+            durations=durations,
+            p=np.array([p.p[:7] for p in profiles]),
+            v=np.array([p.v[:7] for p in profiles]),
+            a=np.array([p.a[:7] for p in profiles]),
+            j=np.array([p.j for p in profiles]),
+            duration=trajectory.duration,
+        )
+
+    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities, accelerations at `times` (M,), each (M, D); exact."""
+        times = np.clip(np.asarray(times, float), 0.0, self.duration)
+        dofs = len(self.starts)
+        phase = np.empty((len(times), dofs), dtype=int)
+        for d in range(dofs):
+            phase[:, d] = np.searchsorted(self.starts[d], times, side="right") - 1
+        np.clip(phase, 0, 6, out=phase)
+        cols = np.arange(dofs)[None, :]
+        tau = times[:, None] - self.starts[cols, phase]
+        p, v, a, j = (x[cols, phase] for x in (self.p, self.v, self.a, self.j))
+        return (
+            p + tau * (v + tau * (a / 2 + tau * j / 6)),
+            v + tau * (a + tau * j / 2),
+            a + tau * j,
+        )
+
+    def extrema(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Exact min and max position per DOF and when they occur: four (D,) arrays.
+
+        Inside a phase, θ̇(τ) = v + aτ + jτ²/2; θ's extremes are at the phase ends or at its roots.
+        """
+        v, a, j, t = self.v, self.a, self.j, self.durations
+        disc = a**2 - 2 * j * v
+        root = np.sqrt(np.maximum(disc, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            quadratic = np.abs(j) > 1e-12
+            r1 = np.where(quadratic, (-a + root) / j, -v / a)
+            r2 = np.where(quadratic, (-a - root) / j, -v / a)
+        taus = np.stack([np.zeros_like(t), t, r1, r2], axis=-1)  # (D, 7, 4)
+        valid = np.isfinite(taus) & (taus >= 0) & (taus <= t[..., None])
+        valid[..., 2:] &= (disc >= 0)[..., None]
+        taus = np.where(valid, taus, 0.0)
+        p, v_, a_, j_ = (x[..., None] for x in (self.p, self.v, self.a, self.j))
+        values = p + taus * (v_ + taus * (a_ / 2 + taus * j_ / 6))
+        when = self.starts[..., None] + taus
+        flat_low = np.where(valid, values, np.inf).reshape(len(p), -1)
+        flat_high = np.where(valid, values, -np.inf).reshape(len(p), -1)
+        low_i, high_i = flat_low.argmin(1), flat_high.argmax(1)
+        rows = np.arange(len(p))
+        when = when.reshape(len(p), -1)
+        return flat_low[rows, low_i], when[rows, low_i], flat_high[rows, high_i], when[rows, high_i]
+
+
+@dataclass(frozen=True)
 class RetimedThrow:
-    """An executable throw.
+    """An executable throw: ruckig's approach to the release state and its follow-through.
 
     Attributes:
-        trajectory: samples every `period` s from rest at the start pose, through the release
-            state (an exact sample at `release_time`), to rest after the follow-through.
-        release_time: when the gripper must open, s.
-        release_index: index of the release sample in `trajectory`.
-        kept_release_time: True when `release_time` equals the policy's t_T.
         policy: the (15,) policy it executes.
+        release_time: when the gripper must open, s from the start of motion.
+        kept_release_time: True when `release_time` equals the policy's t_T.
+        period: control period of `trajectory`, s.
+        joint_names: the 7 joints.
     """
 
-    trajectory: JointTrajectory
-    release_time: float
-    release_index: int
-    kept_release_time: bool
     policy: np.ndarray
+    release_time: float
+    kept_release_time: bool
+    period: float
+    joint_names: tuple[str, ...]
+    _approach: _Profiles
+    _stop: _Profiles
 
+    @property
+    def duration(self) -> float:
+        """Start of motion to rest after the follow-through, s."""
+        return self.release_time + self._stop.duration
 
-def _profile_arrays(trajectory: Trajectory, dofs: int) -> tuple[np.ndarray, ...]:
-    profiles = trajectory.profiles[0]
-    if any(p.brake.duration > 0.0 for p in profiles):
-        raise RuntimeError("ruckig brake pre-trajectory is not expected from a state within limits")
-    starts = np.array([np.concatenate([[0.0], np.cumsum(p.t)])[:7] for p in profiles])  # (D, 7)
-    p0 = np.array([p.p[:7] for p in profiles])
-    v0 = np.array([p.v[:7] for p in profiles])
-    a0 = np.array([p.a[:7] for p in profiles])
-    jerk = np.array([p.j for p in profiles])
-    return starts, p0, v0, a0, jerk
+    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact positions, velocities, accelerations at `times` (M,) s, each (M, 7)."""
+        times = np.asarray(times, float)
+        before = times <= self.release_time
+        out = [np.empty((len(times), 7)) for _ in range(3)]
+        for segment, mask, offset in (
+            (self._approach, before, 0.0),
+            (self._stop, ~before, self.release_time),
+        ):
+            if mask.any():
+                for array, values in zip(out, segment.sample(times[mask] - offset), strict=True):
+                    array[mask] = values
+        return tuple(out)
 
+    @cached_property
+    def trajectory(self) -> JointTrajectory:
+        """Samples every `period` s from rest at the start pose to rest after the follow-through.
 
-def sample_ruckig(trajectory: Trajectory, times: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Positions, velocities and accelerations of a ruckig trajectory at `times` (M,), each (M, D).
+        The release instant is an exact sample (index `release_index`) at which the state is the
+        policy's (θ_T, θ̇_T) exactly.
+        """
+        before = np.arange(0.0, self.release_time - 1e-9, self.period)
+        steps = int(np.ceil(self._stop.duration / self.period - 1e-9))
+        after = self.release_time + np.minimum(
+            np.arange(1, steps + 1) * self.period, self._stop.duration
+        )
+        times = np.concatenate([before, [self.release_time], after])
+        q, v, a = self.sample(times)
+        k = len(before)
+        q[k], v[k], a[k] = self.policy[POSITIONS], self.policy[VELOCITIES], 0.0
+        return JointTrajectory(times, q, v, a, self.joint_names)
 
-    Exact: each DOF's profile is seven constant-jerk phases, evaluated in closed form.
-    """
-    dofs = trajectory.degrees_of_freedom
-    starts, p0, v0, a0, jerk = _profile_arrays(trajectory, dofs)
-    times = np.clip(times, 0.0, trajectory.duration)
-    phase = np.empty((len(times), dofs), dtype=int)
-    for d in range(dofs):
-        phase[:, d] = np.clip(np.searchsorted(starts[d], times, side="right") - 1, 0, 6)
-    cols = np.arange(dofs)[None, :]
-    tau = times[:, None] - starts[cols, phase]
-    p, v, a, j = p0[cols, phase], v0[cols, phase], a0[cols, phase], jerk[cols, phase]
-    positions = p + tau * (v + tau * (a / 2 + tau * j / 6))
-    velocities = v + tau * (a + tau * j / 2)
-    accelerations = a + tau * j
-    return positions, velocities, accelerations
+    @property
+    def release_index(self) -> int:
+        """Index of the release sample in `trajectory`."""
+        return int(np.searchsorted(self.trajectory.times, self.release_time))
 
 
 class ThrowRetimer:
-    """Turns policies into executable, limit-respecting throw trajectories.
+    """Turns policies into executable, limit-respecting throws.
 
     Args:
         model: Baxter model (start pose, limits).
-        period: sample spacing of the output trajectory, s (the control period).
+        period: control period of the trajectories it produces, s.
     """
 
     def __init__(self, model: BaxterModel, period: float = 1e-3) -> None:
@@ -110,23 +198,27 @@ class ThrowRetimer:
         self._stop.target_velocity = [0.0] * 7
         self._stop.target_acceleration = [0.0] * 7
 
-    def _check_range(self, times: np.ndarray, positions: np.ndarray, segment: str) -> None:
-        # Checked on the samples, which are exactly what is commanded (a driver interpolates
-        # linearly between them). ruckig's own position_extrema was seen to miss in-phase minima.
+    def _check_range(self, profiles: _Profiles, segment: str, offset: float) -> None:
         limits = self.model.limits
-        for side, excess in (
-            ("below", limits.lower - positions.min(axis=0)),
-            ("above", positions.max(axis=0) - limits.upper),
+        low, t_low, high, t_high = profiles.extrema()
+        for side, excess, value, when, limit in (
+            ("below", limits.lower - low, low, t_low, limits.lower),
+            ("above", high - limits.upper, high, t_high, limits.upper),
         ):
             if (excess > 1e-9).any():
                 j = int(np.argmax(excess))
-                column = positions[:, j]
-                k = int(np.argmin(column) if side == "below" else np.argmax(column))
-                limit = limits.lower[j] if side == "below" else limits.upper[j]
                 raise RetimingRefusedError(
-                    f"{segment} takes {self.model.joint_names[j]} to {column[k]:.4f} rad at "
-                    f"t = {times[k]:.3f} s, {side} its limit {limit:.4f} rad by {excess[j]:.4f} rad"
+                    f"{segment} takes {self.model.joint_names[j]} to {value[j]:.4f} rad at "
+                    f"t = {offset + when[j]:.3f} s, {side} its limit {limit[j]:.4f} rad by "
+                    f"{excess[j]:.4f} rad"
                 )
+
+    def _solve(self, inp: InputParameter, what: str) -> _Profiles:
+        trajectory = Trajectory(7)
+        result = self._otg.calculate(inp, trajectory)
+        if result not in (Result.Working, Result.Finished):
+            raise RetimingRefusedError(f"ruckig found no {what}: {result.name}")
+        return _Profiles.of(trajectory)
 
     def retime(self, policy: np.ndarray) -> RetimedThrow:
         """Plan one throw.
@@ -143,47 +235,26 @@ class ThrowRetimer:
         """
         vector = validate_policies(policy, self.model)[0]
         theta_T, theta_dot_T, t_T = vector[POSITIONS], vector[VELOCITIES], vector[RELEASE_TIME]
-
         self._approach.target_position = list(theta_T)
         self._approach.target_velocity = list(theta_dot_T)
         self._approach.minimum_duration = float(t_T)
-        approach = Trajectory(7)
-        result = self._otg.calculate(self._approach, approach)
-        if result not in (Result.Working, Result.Finished):
-            raise RetimingRefusedError(
-                f"ruckig found no approach to the release state: {result.name}"
-            )
-
+        approach = self._solve(self._approach, "approach to the release state")
+        self._check_range(approach, "the approach", 0.0)
         self._stop.current_position = list(theta_T)
         self._stop.current_velocity = list(theta_dot_T)
-        stop = Trajectory(7)
-        result = self._otg.calculate(self._stop, stop)
-        if result not in (Result.Working, Result.Finished):
-            raise RetimingRefusedError(f"ruckig found no follow-through to rest: {result.name}")
-
-        release = approach.duration
-        dt = self.period
-        before = np.arange(0.0, release - 1e-9, dt)
-        approach_times = np.append(before, release)
-        after = np.arange(1, int(np.ceil(stop.duration / dt - 1e-9)) + 1) * dt
-        after = np.minimum(after, stop.duration)
-        q1, v1, a1 = sample_ruckig(approach, approach_times)
-        q2, v2, a2 = sample_ruckig(stop, after)
-        # ruckig lands on the target to ~1e-15; pin the release sample to the policy exactly.
-        q1[-1], v1[-1], a1[-1] = theta_T, theta_dot_T, 0.0
-        self._check_range(approach_times, q1, "the approach")
-        self._check_range(release + after, q2, "the follow-through")
-        trajectory = JointTrajectory(
-            times=np.concatenate([approach_times, release + after]),
-            positions=np.vstack([q1, q2]),
-            velocities=np.vstack([v1, v2]),
-            accelerations=np.vstack([a1, a2]),
-            joint_names=self.model.joint_names,
-        )
+        stop = self._solve(self._stop, "follow-through to rest")
+        self._check_range(stop, "the follow-through", approach.duration)
         return RetimedThrow(
-            trajectory=trajectory,
-            release_time=float(release),
-            release_index=len(approach_times) - 1,
-            kept_release_time=bool(abs(release - t_T) < 1e-9),
             policy=vector,
+            release_time=float(approach.duration),
+            kept_release_time=bool(abs(approach.duration - t_T) < 1e-9),
+            period=self.period,
+            joint_names=self.model.joint_names,
+            _approach=approach,
+            _stop=stop,
         )
+
+
+def sample_ruckig(trajectory: Trajectory, times: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Positions, velocities, accelerations of a ruckig trajectory at `times` (M,), each (M, D)."""
+    return _Profiles.of(trajectory).sample(times)

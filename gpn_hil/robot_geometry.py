@@ -21,7 +21,7 @@ from functools import lru_cache
 
 import fcl
 import numpy as np
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from gpn_hil.baxter import (
     BASE_LINK,
@@ -34,6 +34,10 @@ from gpn_hil.baxter import (
 from gpn_hil.kinematics import _axis_rotations
 
 GRIPPER_ROOT_LINK = "right_hand_link"
+# Bullet pads every convex hull with a collision margin; pybullet's Baxter torso and pedestal
+# measure 0.5-1.0 mm larger than their exact hulls. The checker's hulls get the same padding so
+# that both agree on grazing contacts (and the real robot gets 1 mm of extra clearance).
+HULL_MARGIN = 0.001
 # Pairs closer than this at the start pose count as "default" contacts: the URDF's cylinders at
 # s0/e0 sit 1.7 mm apart there (pybullet measures 0.7 mm) and touch as soon as the arm moves.
 DEFAULT_CLEARANCE = 0.005
@@ -102,10 +106,7 @@ def _shape(link: str, collision: ET.Element) -> CollisionShape:
         points = read_collada_vertices(robot_data_share_dir() / filename)
         if geometry.get("scale"):
             points = points * np.array(geometry.get("scale").split(), float)
-        hull = ConvexHull(points)
-        vertices = points[hull.vertices]
-        remap = {old: new for new, old in enumerate(hull.vertices)}
-        faces = np.vectorize(remap.get)(hull.simplices)
+        vertices, faces = _padded_hull(points, HULL_MARGIN)
         size = ()
         local_center = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
         radius = float(np.linalg.norm(vertices - local_center, axis=1).max())
@@ -122,6 +123,18 @@ def _shape(link: str, collision: ET.Element) -> CollisionShape:
         center=center,
         radius=radius,
     )
+
+
+def _padded_hull(points: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Convex hull of `points` with every face pushed out by `margin`: (V, 3) vertices, (F, 3)."""
+    hull = ConvexHull(points)
+    halfspaces = hull.equations.copy()  # rows [n, d] with n·x + d <= 0 inside
+    halfspaces[:, 3] -= margin
+    inside = points[hull.vertices].mean(axis=0)
+    padded = ConvexHull(HalfspaceIntersection(halfspaces, inside).intersections)
+    vertices = padded.points[padded.vertices]
+    remap = {old: new for new, old in enumerate(padded.vertices)}
+    return vertices, np.vectorize(remap.get)(padded.simplices)
 
 
 class LinkKinematics:

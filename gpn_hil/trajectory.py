@@ -55,6 +55,22 @@ class JointTrajectory:
         """Time of the last sample, s."""
         return float(self.times[-1])
 
+    def interpolate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities at `times` (M,), linear between samples, each (M, 7).
+
+        Times outside the trajectory take its first or last sample, as a driver holding
+        position would.
+        """
+        times = np.asarray(times, float)
+        index = np.clip(
+            np.searchsorted(self.times, times, side="right") - 1, 0, len(self.times) - 2
+        )
+        start, end = self.times[index], self.times[index + 1]
+        frac = np.clip((times - start) / (end - start), 0.0, 1.0)[:, None]
+        positions = self.positions[index] * (1 - frac) + self.positions[index + 1] * frac
+        velocities = self.velocities[index] * (1 - frac) + self.velocities[index + 1] * frac
+        return positions, velocities
+
 
 def follow_through(
     position: np.ndarray,

@@ -84,8 +84,8 @@ class Contact:
         first: 'ball', 'floor', 'obstacle/<name>' or 'robot/<link>'.
         second: same naming.
         time: s since the start of motion when the contact was first seen.
-        position: (3,) a contact point on `first`, m. Only touching or penetrating points count
-            (Bullet also reports points a few millimetres apart).
+        position: (3,) a contact point on `first`, m. Only points where the shapes touch, or
+            where Bullet applies a contact force, count (it also lists points a few mm apart).
     """
 
     kind: str
@@ -384,12 +384,7 @@ class BaxterEmulator:
         max_steps = release_step + int(self.config.max_flight_s / dt)
         # Commands for every control tick, interpolated from the trajectory's samples.
         ticks = np.arange(0, arm_steps + 1, control_every) * dt
-        target_q = np.column_stack(
-            [np.interp(ticks, trajectory.times, trajectory.positions[:, j]) for j in range(7)]
-        )
-        target_qd = np.column_stack(
-            [np.interp(ticks, trajectory.times, trajectory.velocities[:, j]) for j in range(7)]
-        )
+        target_q, target_qd = trajectory.interpolate(ticks)
         forces = list(self._forces)
         kp = [self.config.position_gain] * 7
         kd = [self.config.velocity_gain] * 7
@@ -447,8 +442,9 @@ class BaxterEmulator:
                 ball_t.append(t)
                 ball_p.append(self._ball_state[0])
             for point in pb.getContactPoints(physicsClientId=c):
-                # Bullet keeps manifold points up to a few mm *apart*; only touching counts.
-                if point[8] > 0.0:
+                # Bullet keeps manifold points up to a few mm apart; a point counts when the
+                # shapes touch or when it pushes (a speculative contact deflecting the ball).
+                if point[8] > 0.0 and point[9] <= 0.0:
                     continue
                 key = (point[1], point[3], point[2], point[4])
                 if key in touching:
