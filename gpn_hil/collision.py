@@ -31,7 +31,9 @@ from gpn_hil.trajectory import JointTrajectory
 BALL = "ball"
 # Motion between samples is bounded from the samples themselves; this factor covers the part of
 # the motion between two samples that a straight line between them does not.
-_ADVANCE_SAFETY = 1.5
+_ADVANCE_SAFETY = 1.0
+# Sample spacing of the ball's flight against static shapes, s.
+_BALL_PERIOD = 0.001
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,33 @@ class _Shapes:
     objects: list[fcl.CollisionObject]
 
 
+class _ShapePoses:
+    """World poses of moving shapes, (M, 4, 4) each, computed on first use.
+
+    Only the few shapes that reach the narrowphase need them.
+    """
+
+    def __init__(self, driven: np.ndarray, origins: np.ndarray, ball: np.ndarray) -> None:
+        self._driven, self._origins, self._ball = driven, origins, ball
+        self._cache: dict[int, np.ndarray] = {}
+
+    def __getitem__(self, shape: int) -> np.ndarray:
+        if shape not in self._cache:
+            if shape == len(self._origins) - 1:  # the ball: a translation only
+                pose = np.broadcast_to(np.eye(4), (len(self._ball), 4, 4)).copy()
+                pose[:, :3, 3] = self._ball
+            else:
+                pose = _stacked_matmul(self._driven[:, shape], self._origins[shape])
+            self._cache[shape] = pose
+        return self._cache[shape]
+
+
+def _stacked_matmul(stack: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """stack (M, n, n) @ matrix (n, n) as one BLAS call (much faster than a batched matmul)."""
+    m, n, _ = stack.shape
+    return (stack.reshape(m * n, n) @ matrix).reshape(m, n, n)
+
+
 class CollisionChecker:
     """Checks throws against self-collision, known obstacles and the floor.
 
@@ -131,6 +160,10 @@ class CollisionChecker:
         )
         # Shape pose in its driving joint's frame; the ball's is set per sample.
         self._m_origin = np.array([kin.offset[s.link] @ s.origin for s in moving] + [np.eye(4)])
+        # Bounding-sphere centre in each shape's own frame.
+        self._m_center_in_shape = np.array(
+            [(np.linalg.inv(s.origin) @ np.r_[s.center, 1.0])[:3] for s in moving] + [np.zeros(3)]
+        )
         self._floor = fcl.CollisionObject(fcl.Halfspace(np.array([0.0, 0.0, 1.0]), 0.0))
         self._static_robot = static
         self.set_obstacles(obstacles)
@@ -274,11 +307,56 @@ class CollisionChecker:
 
         candidates = self._broadphase(centers, radii, active)
         # World pose of every moving shape at every sample (the ball: a translation).
-        poses = driven @ self._m_origin
-        poses[:, -1, :3, :3] = np.eye(3)
-        poses[:, -1, :3, 3] = ball
+        poses = _ShapePoses(driven, self._m_origin, ball)
         events = self._narrowphase(candidates, times, poses, free, travel, stop_at_first)
-        return CollisionReport(tuple(events), landing_time, len(times))
+        events += self._ball_flight(ball_r, ball_v, release_time, landing_time)
+        events.sort(key=lambda e: e.time)
+        return CollisionReport(
+            tuple(events[:1] if stop_at_first else events), landing_time, len(times)
+        )
+
+    def _ball_flight(
+        self, position: np.ndarray, velocity: np.ndarray, release_time: float, landing_time: float
+    ) -> list[CollisionEvent]:
+        """First contact of the flying ball with each static shape, on a 1 ms grid.
+
+        The ball is fast (several m/s) and small, so it can clip a box edge between two arm
+        samples; one sphere on a fine grid is cheap.
+        """
+        t = np.arange(0.0, landing_time - release_time, _BALL_PERIOD)
+        centers = position + velocity * t[:, None]
+        centers[:, 2] -= 0.5 * self.model.config.gravity * t**2
+        # Chunks of the flight first, then samples of the chunks near a static shape.
+        chunk = 25
+        pad = (-len(t)) % chunk
+        stacked = np.concatenate([centers, np.repeat(centers[-1:], pad, axis=0)])
+        stacked = stacked.reshape(-1, chunk, 3)
+        low, high = stacked.min(axis=1) - self._ball_radius, stacked.max(axis=1) + self._ball_radius
+        overlap = (low[:, None] <= self._s_high[None]) & (high[:, None] >= self._s_low[None])
+        chunks, partners = np.nonzero(overlap.all(axis=-1) & self._ms_check[-1])
+        steps = (chunks[:, None] * chunk + np.arange(chunk)[None, :]).ravel()
+        partners = np.repeat(partners, chunk)
+        valid = steps < len(t)
+        steps, partners = steps[valid], partners[valid]
+        c = centers[steps]
+        gap = np.maximum(self._s_low[partners] - c, 0) + np.maximum(c - self._s_high[partners], 0)
+        hit = np.linalg.norm(gap, axis=-1) <= self._ball_radius
+        near = np.zeros((len(t), len(self._s_low)), dtype=bool)
+        near[steps[hit], partners[hit]] = True
+        ball = self._moving.objects[-1]
+        request, events = fcl.CollisionRequest(), []
+        for partner in np.flatnonzero(near.any(axis=0)):
+            for step in np.flatnonzero(near[:, partner]):
+                ball.setTransform(fcl.Transform(np.eye(3), centers[step]))
+                if fcl.collide(ball, self._static.objects[partner], request, fcl.CollisionResult()):
+                    other = self._static.names[partner]
+                    events.append(
+                        CollisionEvent(
+                            self._kind(BALL, other), BALL, other, float(release_time + t[step])
+                        )
+                    )
+                    break
+        return events
 
     def _broadphase(
         self, centers: np.ndarray, radii: np.ndarray, active: np.ndarray
@@ -343,21 +421,40 @@ class CollisionChecker:
         fine(wi, si, np.zeros_like(si), 2)
         return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
 
+    def _relative_travel(self, poses: _ShapePoses, a: int, b: int) -> np.ndarray:
+        """(M,) cumulative bound on how far shape b moves in shape a's frame.
+
+        Shapes on one arm swing together; what brings them into contact is only the joints
+        between them, so this bound is far tighter than the sum of their world motions.
+        """
+        Ra, pa = poses[a][:, :3, :3], poses[a][:, :3, 3]
+        Rb, pb = poses[b][:, :3, :3], poses[b][:, :3, 3]
+        center_b = (Rb @ self._m_center_in_shape[b][:, None])[..., 0] + pb
+        relative = (np.swapaxes(Ra, 1, 2) @ (center_b - pa)[..., None])[..., 0]
+        step = np.linalg.norm(np.diff(relative, axis=0), axis=-1)
+        if self._m_links[b] != BALL:  # a sphere's own rotation moves none of its points
+            R_rel = np.swapaxes(Ra, 1, 2) @ Rb
+            cos_angle = ((R_rel[:-1] * R_rel[1:]).sum(axis=(-1, -2)) - 1.0) / 2.0
+            step = step + self._m_radius[b] * np.arccos(np.clip(cos_angle, -1.0, 1.0))
+        return np.concatenate([[0.0], np.cumsum(step)])
+
     def _narrowphase(
         self,
         candidates: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
         times: np.ndarray,
-        poses: np.ndarray,
+        poses: _ShapePoses,
         free: np.ndarray,
         travel: np.ndarray,
         stop_at_first: bool,
     ) -> list[CollisionEvent]:
         # Conservative advancement per pair: an fcl distance d at sample m means the pair cannot
         # touch before the shapes together have moved d, so candidate samples up to there are
-        # skipped. `travel` (M, S) is each moving shape's cumulative motion bound.
+        # skipped. `travel` (M, S) is each moving shape's cumulative motion bound; two moving
+        # shapes use their motion relative to each other instead.
         steps, shapes, partners, kinds = candidates
         ball_index = len(self._m_links) - 1
-        keep = ~((kinds == 2) & (shapes == ball_index) & free[steps])
+        # The ball in flight against static shapes and the floor is checked on its own grid.
+        keep = ~((kinds != 1) & (shapes == ball_index) & free[steps])
         steps, shapes, partners, kinds = steps[keep], shapes[keep], partners[keep], kinds[keep]
         order = np.lexsort((steps, partners, shapes, kinds))
         steps, shapes, partners, kinds = steps[order], shapes[order], partners[order], kinds[order]
@@ -369,7 +466,10 @@ class CollisionChecker:
         for group in groups:
             shape, partner, kind = int(shapes[group[0]]), int(partners[group[0]]), kinds[group[0]]
             group_steps = steps[group].tolist()
-            moved = (travel[:, shape] + (travel[:, partner] if kind == 1 else 0.0)).tolist()
+            if kind == 1:
+                moved = self._relative_travel(poses, shape, partner).tolist()
+            else:
+                moved = travel[:, shape].tolist()
             moving_obj = self._moving.objects[shape]
             if kind == 0:
                 other, other_name = self._static.objects[partner], self._static.names[partner]
@@ -382,10 +482,10 @@ class CollisionChecker:
                 step = group_steps[i]
                 if stop_at_first and times[step] >= best:
                     break
-                pose = poses[step, shape]
+                pose = poses[shape][step]
                 moving_obj.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))
                 if kind == 1:
-                    pose = poses[step, partner]
+                    pose = poses[partner][step]
                     other.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))
                 gap = fcl.distance(moving_obj, other, request, result_type())
                 if gap <= 0.0:
@@ -399,5 +499,4 @@ class CollisionChecker:
                     break
                 next_step = bisect.bisect_left(moved, moved[step] + gap / _ADVANCE_SAFETY)
                 i = bisect.bisect_left(group_steps, max(next_step, step + 1), i + 1)
-        events.sort(key=lambda e: e.time)
-        return events[:1] if stop_at_first else events
+        return events

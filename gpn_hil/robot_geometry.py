@@ -34,10 +34,11 @@ from gpn_hil.baxter import (
 from gpn_hil.kinematics import _axis_rotations
 
 GRIPPER_ROOT_LINK = "right_hand_link"
-# Bullet pads every convex hull with a collision margin; pybullet's Baxter torso and pedestal
-# measure 0.5-1.0 mm larger than their exact hulls. The checker's hulls get the same padding so
-# that both agree on grazing contacts (and the real robot gets 1 mm of extra clearance).
-HULL_MARGIN = 0.001
+# Bullet pads convex hulls with a collision margin: near contact, pybullet's Baxter torso measures
+# 0.52-0.97 mm (median 0.58 mm) closer to the arm's cylinders than its exact hull does (1,049
+# random near-contact configurations). The checker pads its hulls by that median so both agree on
+# grazing contacts.
+HULL_MARGIN = 0.0006
 # Pairs closer than this at the start pose count as "default" contacts: the URDF's cylinders at
 # s0/e0 sit 1.7 mm apart there (pybullet measures 0.7 mm) and touch as soon as the arm moves.
 DEFAULT_CLEARANCE = 0.005
@@ -177,6 +178,7 @@ class LinkKinematics:
                     self.driver[joint.child] = self.driver[parent]
                     self.offset[joint.child] = pre @ motion
                 stack.append(joint.child)
+        self._z_axis = [bool(np.allclose(axis, [0.0, 0.0, 1.0])) for axis in self._axes]
         for k in range(7):
             if self._joint_pre[k][0] != k - 1:
                 raise ValueError("the right-arm joints do not form a serial chain")
@@ -192,8 +194,17 @@ class LinkKinematics:
                 R, p = pre[:3, :3], pre[:3, 3]
             else:
                 parent_R, parent_p = frames[:, parent, :3, :3], frames[:, parent, :3, 3]
-                R, p = parent_R @ pre[:3, :3], parent_p + parent_R @ pre[:3, 3]
-            frames[:, k, :3, :3] = R @ _axis_rotations(self._axes[k], q[:, k])
+                # (M, 3, 3) @ (3, 3) as one (3M, 3) @ (3, 3) BLAS call
+                R = (parent_R.reshape(-1, 3) @ pre[:3, :3]).reshape(-1, 3, 3)
+                p = parent_p + parent_R @ pre[:3, 3]
+            if self._z_axis[k]:  # R · Rz(q) mixes only the first two columns: no matmul
+                R = np.broadcast_to(R, (q.shape[0], 3, 3))
+                cos, sin = np.cos(q[:, k])[:, None], np.sin(q[:, k])[:, None]
+                frames[:, k, :3, 0] = R[..., 0] * cos + R[..., 1] * sin
+                frames[:, k, :3, 1] = R[..., 1] * cos - R[..., 0] * sin
+                frames[:, k, :3, 2] = R[..., 2]
+            else:
+                frames[:, k, :3, :3] = R @ _axis_rotations(self._axes[k], q[:, k])
             frames[:, k, :3, 3] = p
         return frames
 
