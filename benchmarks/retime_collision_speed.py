@@ -1,7 +1,8 @@
 """Planner-side cost of one candidate: ruckig retiming + full python-fcl collision check.
 
-Targets (issue #3): one plan ≤ 2 ms; a batch of 64 candidates ≤ 100 ms. Random valid policies in
-a random 5 % occlusion map; both refused and accepted candidates count, as in the planner.
+Targets (issue #3): one plan ≤ 2 ms; a batch of 64 candidates ≤ 100 ms (retimed one by one, then
+checked together with `CollisionChecker.check_many`, as a planner would). Random valid policies
+in a random 5 % occlusion map; refused and accepted candidates both count.
 
     python benchmarks/retime_collision_speed.py [--plans 500]
 """
@@ -17,7 +18,7 @@ from gpn_hil.baxter import BaxterModel
 from gpn_hil.collision import CollisionChecker
 from gpn_hil.obstacles import OcclusionSettings, random_occlusion_map, robot_keep_out
 from gpn_hil.policy import sample_valid_policies
-from gpn_hil.retiming import RetimingRefusedError, ThrowRetimer
+from gpn_hil.retiming import RetimingRefusedError, ThrowRetimer, executable
 
 
 def main() -> None:
@@ -49,8 +50,8 @@ def main() -> None:
     batches = []
     for k in range(0, len(policies) - 63, 64):
         start = time.perf_counter()
-        for policy in policies[k : k + 64]:
-            one(policy)
+        plans = executable(retimer.retime_many(policies[k : k + 64]))
+        checker.check_many(plans)
         batches.append(time.perf_counter() - start)
     print(f"{len(obstacles)} obstacles; {args.plans} random valid policies")
     print(f"retime: median {np.median(timings[:, 0]) * 1e3:.2f} ms")

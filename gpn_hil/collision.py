@@ -6,10 +6,14 @@ and the ball in flight vs robot and obstacles until it touches the floor. It rep
 collides and when, using the same geometry and allowed pairs as the emulator
 (`gpn_hil.robot_geometry`).
 
-How: the trajectory is sampled every `check_period` s. A numpy broadphase bounds each moving
-shape by a sphere swept over a window of samples and tests it against the world boxes of static
-shapes and the swept spheres of other moving shapes; only the (sample, pair) candidates that
-survive a per-sample bounding test go to fcl's exact narrowphase, in time order.
+How: the arm is sampled every `check_period` s (ruckig's profiles evaluated exactly there). A
+numpy broadphase bounds each moving shape by a sphere swept over a window of samples and tests it
+against the world boxes of static shapes and the swept spheres of other moving shapes; a whole-arm
+box per window culls far static shapes first. Surviving (sample, pair) candidates go to fcl with
+conservative advancement: a distance d at one sample skips the samples before the pair could have
+moved d (world motion for a static partner, motion relative to each other for two arm links).
+The flying ball, fast and small, is checked against static shapes on its own 1 ms grid.
+`check_many` runs the numpy stages once for a planner's whole batch of candidates.
 """
 
 from __future__ import annotations
@@ -118,9 +122,9 @@ class CollisionChecker:
     Args:
         model: the Baxter model.
         obstacles: known boxes in the world.
-        check_period: spacing of checked samples, s. At 10 ms the verdict agrees with the
-            emulator's 1 kHz contact report as often as at 4 ms (99.0 % of 300 random plans,
-            `benchmarks/collision_agreement.py`) at 60 % of the cost.
+        check_period: spacing of the arm's checked samples, s (the ball's flight is checked
+            every 1 ms). At 12.5 ms the verdict agrees with the emulator's 1 kHz contact report
+            on 99.4 % of 1,000 random plans, as at 10 ms (`benchmarks/collision_agreement.py`).
         window: samples per broadphase window.
     """
 
@@ -128,7 +132,7 @@ class CollisionChecker:
         self,
         model: BaxterModel,
         obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle] = (),
-        check_period: float = 0.01,
+        check_period: float = 0.0125,
         window: int = 6,
     ) -> None:
         self.model = model
@@ -204,6 +208,8 @@ class CollisionChecker:
         self._s_high = np.array(highs).reshape(-1, 3)
         self._static = _Shapes(names, objects)
         self._s_links = links
+        # Which static shapes are axis-aligned boxes (their AABB test is exact).
+        self._s_exact = [False] * len(self._static_robot) + [b.yaw == 0.0 for b in obstacles]
         # Which moving × static pairs can collide at all.
         gripper = self.geometry.gripper_links
         allowed = np.zeros((len(self._m_links), len(links)), dtype=bool)
@@ -251,53 +257,100 @@ class CollisionChecker:
         Returns:
             `CollisionReport`.
         """
-        h = self.check_period
-        if isinstance(throw, RetimedThrow):
-            release_time, duration = throw.release_time, throw.duration
-        else:
-            trajectory, release_time = throw
-            duration = trajectory.duration
-        times = np.unique(np.concatenate([np.arange(0.0, duration, h), [release_time, duration]]))
-        if isinstance(throw, RetimedThrow):
-            # ruckig's profiles sampled exactly at the check times; no control-rate samples.
-            q, qd_r = throw.sample(times)[0], throw.policy[VELOCITIES]
-        else:
-            q = trajectory.interpolate(times)[0]
-            qd_r = trajectory.interpolate(np.array([release_time]))[1][0]
-        frames = self._kin.joint_frames(q)  # (M, 7, 4, 4)
+        return self.check_many([throw], stop_at_first)[0]
 
-        # Release state: ball centre and the Jacobian times the commanded release velocity.
-        frames_r = frames[int(np.searchsorted(times, release_time))]
-        tool_r = frames_r[self._tool_driver]
-        ball_r = tool_r[:3, :3] @ self._ball_local + tool_r[:3, 3]
-        lever = ball_r[None, :] - frames_r[:, :3, 3]
-        axes = np.einsum("kij,kj->ki", frames_r[:, :3, :3], self._axes)
-        ball_v = np.cross(axes, lever).T @ qd_r
-        _, flight = flight_to_floor(
-            ball_r[None], ball_v[None], self._ball_radius, self.model.config.gravity
-        )
-        landing_time = release_time + float(flight[0])
-        if landing_time > duration:  # the arm rests at its final pose while the ball flies on
-            extra = np.append(np.arange(duration + h, landing_time, h), landing_time)
-            times = np.concatenate([times, extra])
-            frames = np.concatenate([frames, np.repeat(frames[-1:], len(extra), axis=0)])
+    def check_many(
+        self,
+        throws: list[RetimedThrow | tuple[JointTrajectory, float]],
+        stop_at_first: bool = True,
+    ) -> list[CollisionReport]:
+        """Check several throws at once (a planner's candidates); same result as `check` each.
+
+        The numpy stages run once over the samples of all throws, which is what makes a batch
+        cheaper than the sum of single checks.
+
+        Args:
+            throws: `RetimedThrow`s, or (trajectory, release_time) pairs.
+            stop_at_first: per throw, stop at its earliest collision.
+
+        Returns:
+            One `CollisionReport` per throw, in order.
+        """
+        h = self.check_period
+        gravity = self.model.config.gravity
+        arm_q, arm_times, releases, release_velocity, durations = [], [], [], [], []
+        for throw in throws:
+            if isinstance(throw, RetimedThrow):
+                release_time, duration = throw.release_time, throw.duration
+            else:
+                trajectory, release_time = throw
+                duration = trajectory.duration
+            times = np.unique(
+                np.concatenate([np.arange(0.0, duration, h), [release_time, duration]])
+            )
+            if isinstance(throw, RetimedThrow):
+                # ruckig's profiles sampled exactly at the check times; no control-rate samples.
+                q, qd_r = throw.sample(times)[0], throw.policy[VELOCITIES]
+            else:
+                q = trajectory.interpolate(times)[0]
+                qd_r = trajectory.interpolate(np.array([release_time]))[1][0]
+            arm_q.append(q)
+            arm_times.append(times)
+            releases.append(release_time)
+            release_velocity.append(qd_r)
+            durations.append(duration)
+        arm_frames = self._kin.joint_frames(np.concatenate(arm_q))  # (ΣM_arm, 7, 4, 4)
+        arm_start = np.concatenate([[0], np.cumsum([len(t) for t in arm_times])])
+        releases = np.array(releases)
+
+        # Release state of each throw: ball centre, and the Jacobian times θ̇ at release.
+        release_rows = arm_start[:-1] + [
+            int(np.searchsorted(t, r)) for t, r in zip(arm_times, releases, strict=True)
+        ]
+        frames_r = arm_frames[release_rows]  # (P, 7, 4, 4)
+        tool_r = frames_r[:, self._tool_driver]
+        ball_r = (tool_r[:, :3, :3] @ self._ball_local) + tool_r[:, :3, 3]  # (P, 3)
+        lever = ball_r[:, None, :] - frames_r[:, :, :3, 3]
+        axes = np.einsum("pkij,kj->pki", frames_r[:, :, :3, :3], self._axes)
+        ball_v = np.einsum("pki,pk->pi", np.cross(axes, lever), np.array(release_velocity))
+        _, flight = flight_to_floor(ball_r, ball_v, self._ball_radius, gravity)
+        landing = releases + flight
+
+        # Each throw's samples: the arm's, then the arm at rest while the ball still flies.
+        rows, times, plan = [], [], []
+        for p, (t_arm, duration) in enumerate(zip(arm_times, durations, strict=True)):
+            extra = np.zeros(0)
+            if landing[p] > duration:
+                extra = np.append(np.arange(duration + h, landing[p], h), landing[p])
+            rows.append(
+                np.r_[
+                    np.arange(arm_start[p], arm_start[p + 1]),
+                    np.full(len(extra), arm_start[p + 1] - 1),
+                ]
+            )
+            times.append(np.concatenate([t_arm, extra]))
+            plan.append(np.full(len(t_arm) + len(extra), p))
+        start = np.concatenate([[0], np.cumsum([len(t) for t in times])])
+        frames = arm_frames[np.concatenate(rows)]
+        times, plan = np.concatenate(times), np.concatenate(plan)
 
         # Ball centre: held until release, ballistic after, gone after touchdown.
         tool = frames[:, self._tool_driver]
-        ball = np.einsum("mij,j->mi", tool[:, :3, :3], self._ball_local) + tool[:, :3, 3]
-        free = times > release_time
-        dt = times[free] - release_time
-        ball[free] = ball_r + ball_v * dt[:, None]
-        ball[free, 2] -= 0.5 * self.model.config.gravity * dt**2
+        ball = (tool[:, :3, :3] @ self._ball_local) + tool[:, :3, 3]
+        free = times > releases[plan]
+        dt = (times - releases[plan])[free]
+        ball[free] = ball_r[plan[free]] + ball_v[plan[free]] * dt[:, None]
+        ball[free, 2] -= 0.5 * gravity * dt**2
         active = np.ones((len(times), len(self._m_links)), dtype=bool)
-        active[times >= landing_time - 1e-9, -1] = False
+        active[times >= landing[plan] - 1e-9, -1] = False
 
         driven = frames[:, self._m_driver]  # (M, S, 4, 4)
         centers = (driven[..., :3, :3] @ self._m_center[:, :, None])[..., 0] + driven[..., :3, 3]
         centers[:, -1] = ball
         radii = self._m_radius
 
-        # Motion bound per shape between samples: |Δc| + r·Δθ (Δθ: rotation of its link).
+        # Motion bound per shape between samples: |Δc| + r·Δθ (Δθ: rotation of its link). The
+        # jumps between one throw's last sample and the next throw's first are never used.
         rotations = frames[..., :3, :3]
         cos_angle = ((rotations[:-1] * rotations[1:]).sum(axis=(-1, -2)) - 1.0) / 2.0
         turn = np.arccos(np.clip(cos_angle, -1.0, 1.0))[:, self._m_driver]
@@ -305,28 +358,47 @@ class CollisionChecker:
         step_motion[:, -1] = np.linalg.norm(np.diff(ball, axis=0), axis=-1)
         travel = np.vstack([np.zeros((1, len(radii))), np.cumsum(step_motion, axis=0)])
 
+        # Broadphase windows may straddle two throws: their bounds cover both, still safe.
         candidates = self._broadphase(centers, radii, active)
-        # World pose of every moving shape at every sample (the ball: a translation).
         poses = _ShapePoses(driven, self._m_origin, ball)
-        events = self._narrowphase(candidates, times, poses, free, travel, stop_at_first)
-        events += self._ball_flight(ball_r, ball_v, release_time, landing_time)
-        events.sort(key=lambda e: e.time)
-        return CollisionReport(
-            tuple(events[:1] if stop_at_first else events), landing_time, len(times)
+        events = self._narrowphase(
+            candidates, times, plan, start, poses, free, travel, stop_at_first, len(throws)
         )
+        for p, found in enumerate(self._ball_flight(ball_r, ball_v, releases, landing)):
+            events[p].extend(found)
+        reports = []
+        for p in range(len(throws)):
+            found = sorted(events[p], key=lambda e: e.time)
+            reports.append(
+                CollisionReport(
+                    tuple(found[:1] if stop_at_first else found),
+                    float(landing[p]),
+                    int(start[p + 1] - start[p]),
+                )
+            )
+        return reports
 
     def _ball_flight(
-        self, position: np.ndarray, velocity: np.ndarray, release_time: float, landing_time: float
-    ) -> list[CollisionEvent]:
-        """First contact of the flying ball with each static shape, on a 1 ms grid.
+        self,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        release: np.ndarray,
+        landing: np.ndarray,
+    ) -> list[list[CollisionEvent]]:
+        """First contact of each throw's flying ball with each static shape, on a 1 ms grid.
 
         The ball is fast (several m/s) and small, so it can clip a box edge between two arm
         samples; one sphere on a fine grid is cheap.
+
+        Args:
+            position, velocity: (P, 3) ball state at release. release, landing: (P,) s.
         """
-        t = np.arange(0.0, landing_time - release_time, _BALL_PERIOD)
-        centers = position + velocity * t[:, None]
+        grids = [np.arange(0.0, landing[p] - release[p], _BALL_PERIOD) for p in range(len(release))]
+        plan = np.concatenate([np.full(len(g), p) for p, g in enumerate(grids)])
+        t = np.concatenate(grids)
+        centers = position[plan] + velocity[plan] * t[:, None]
         centers[:, 2] -= 0.5 * self.model.config.gravity * t**2
-        # Chunks of the flight first, then samples of the chunks near a static shape.
+        # Chunks of the flights first, then the samples of chunks near a static shape.
         chunk = 25
         pad = (-len(t)) % chunk
         stacked = np.concatenate([centers, np.repeat(centers[-1:], pad, axis=0)])
@@ -341,21 +413,26 @@ class CollisionChecker:
         c = centers[steps]
         gap = np.maximum(self._s_low[partners] - c, 0) + np.maximum(c - self._s_high[partners], 0)
         hit = np.linalg.norm(gap, axis=-1) <= self._ball_radius
-        near = np.zeros((len(t), len(self._s_low)), dtype=bool)
-        near[steps[hit], partners[hit]] = True
-        ball = self._moving.objects[-1]
-        request, events = fcl.CollisionRequest(), []
-        for partner in np.flatnonzero(near.any(axis=0)):
-            for step in np.flatnonzero(near[:, partner]):
-                ball.setTransform(fcl.Transform(np.eye(3), centers[step]))
-                if fcl.collide(ball, self._static.objects[partner], request, fcl.CollisionResult()):
-                    other = self._static.names[partner]
-                    events.append(
-                        CollisionEvent(
-                            self._kind(BALL, other), BALL, other, float(release_time + t[step])
-                        )
-                    )
-                    break
+        steps, partners = steps[hit], partners[hit]
+        order = np.lexsort((steps, partners, plan[steps]))
+        steps, partners = steps[order], partners[order]
+        ball, request, identity = self._moving.objects[-1], fcl.CollisionRequest(), np.eye(3)
+        events: list[list[CollisionEvent]] = [[] for _ in grids]
+        done: set[tuple[int, int]] = set()
+        for step, partner in zip(steps.tolist(), partners.tolist(), strict=True):
+            key = (int(plan[step]), partner)
+            if key in done:
+                continue
+            # A sphere touches an axis-aligned box exactly when it touches the box's AABB.
+            if not self._s_exact[partner]:
+                ball.setTransform(fcl.Transform(identity, centers[step]))
+            if self._s_exact[partner] or fcl.collide(
+                ball, self._static.objects[partner], request, fcl.CollisionResult()
+            ):
+                done.add(key)
+                other = self._static.names[partner]
+                when = float(release[key[0]] + t[step])
+                events[key[0]].append(CollisionEvent(self._kind(BALL, other), BALL, other, when))
         return events
 
     def _broadphase(
@@ -371,7 +448,8 @@ class CollisionChecker:
         padded = np.concatenate([centers, np.repeat(centers[-1:], pad, axis=0)])
         windows = padded.reshape(-1, w, s_count, 3)
         wc = windows.mean(axis=1)  # (Wn, S, 3)
-        wr = radii + np.linalg.norm(windows - wc[:, None], axis=-1).max(axis=1)  # (Wn, S)
+        spread = windows - wc[:, None]
+        wr = radii + np.sqrt(np.einsum("nwsi,nwsi->nws", spread, spread).max(axis=1))  # (Wn, S)
         act = np.concatenate([active, np.repeat(active[-1:], pad, axis=0)])
         wact = act.reshape(-1, w, s_count).any(axis=1)
         parts = []
@@ -414,26 +492,28 @@ class CollisionChecker:
         fine(wi[k], si, oi[k], 0)
         if len(self._mm_pairs):
             a, b = self._mm_pairs[:, 0], self._mm_pairs[:, 1]
-            d = np.linalg.norm(wc[:, a] - wc[:, b], axis=-1)
-            wi, pi = np.nonzero((d <= wr[:, a] + wr[:, b]) & wact[:, a] & wact[:, b])
+            between = wc[:, a] - wc[:, b]
+            d2 = np.einsum("npi,npi->np", between, between)
+            wi, pi = np.nonzero((d2 <= (wr[:, a] + wr[:, b]) ** 2) & wact[:, a] & wact[:, b])
             fine(wi, a[pi], b[pi], 1)
         wi, si = np.nonzero((wc[:, :, 2] <= wr) & wact)
         fine(wi, si, np.zeros_like(si), 2)
         return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
 
-    def _relative_travel(self, poses: _ShapePoses, a: int, b: int) -> np.ndarray:
-        """(M,) cumulative bound on how far shape b moves in shape a's frame.
+    def _relative_travel(self, poses: _ShapePoses, a: int, b: int, rows: slice) -> np.ndarray:
+        """(M,) cumulative bound on how far shape b moves in shape a's frame, over `rows`.
 
         Shapes on one arm swing together; what brings them into contact is only the joints
         between them, so this bound is far tighter than the sum of their world motions.
         """
-        Ra, pa = poses[a][:, :3, :3], poses[a][:, :3, 3]
-        Rb, pb = poses[b][:, :3, :3], poses[b][:, :3, 3]
+        Ra, pa = poses[a][rows, :3, :3], poses[a][rows, :3, 3]
+        Rb, pb = poses[b][rows, :3, :3], poses[b][rows, :3, 3]
+        Ra_T = np.swapaxes(Ra, 1, 2)
         center_b = (Rb @ self._m_center_in_shape[b][:, None])[..., 0] + pb
-        relative = (np.swapaxes(Ra, 1, 2) @ (center_b - pa)[..., None])[..., 0]
+        relative = (Ra_T @ (center_b - pa)[..., None])[..., 0]
         step = np.linalg.norm(np.diff(relative, axis=0), axis=-1)
         if self._m_links[b] != BALL:  # a sphere's own rotation moves none of its points
-            R_rel = np.swapaxes(Ra, 1, 2) @ Rb
+            R_rel = Ra_T @ Rb
             cos_angle = ((R_rel[:-1] * R_rel[1:]).sum(axis=(-1, -2)) - 1.0) / 2.0
             step = step + self._m_radius[b] * np.arccos(np.clip(cos_angle, -1.0, 1.0))
         return np.concatenate([[0.0], np.cumsum(step)])
@@ -442,11 +522,14 @@ class CollisionChecker:
         self,
         candidates: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
         times: np.ndarray,
+        plan: np.ndarray,
+        start: np.ndarray,
         poses: _ShapePoses,
         free: np.ndarray,
         travel: np.ndarray,
         stop_at_first: bool,
-    ) -> list[CollisionEvent]:
+        count: int,
+    ) -> list[list[CollisionEvent]]:
         # Conservative advancement per pair: an fcl distance d at sample m means the pair cannot
         # touch before the shapes together have moved d, so candidate samples up to there are
         # skipped. `travel` (M, S) is each moving shape's cumulative motion bound; two moving
@@ -456,20 +539,27 @@ class CollisionChecker:
         # The ball in flight against static shapes and the floor is checked on its own grid.
         keep = ~((kinds != 1) & (shapes == ball_index) & free[steps])
         steps, shapes, partners, kinds = steps[keep], shapes[keep], partners[keep], kinds[keep]
-        order = np.lexsort((steps, partners, shapes, kinds))
-        steps, shapes, partners, kinds = steps[order], shapes[order], partners[order], kinds[order]
-        key = (kinds * len(self._m_links) + shapes) * (len(self._static.names) + 64) + partners
+        plans = plan[steps]
+        order = np.lexsort((steps, partners, shapes, kinds, plans))
+        steps, shapes, partners = steps[order], shapes[order], partners[order]
+        kinds, plans = kinds[order], plans[order]
+        key = ((plans * 3 + kinds) * len(self._m_links) + shapes) * (
+            len(self._static.names) + len(self._m_links)
+        ) + partners
         groups = np.split(np.arange(len(key)), np.flatnonzero(np.diff(key)) + 1) if len(key) else []
-        events: list[CollisionEvent] = []
-        best = np.inf
+        events: list[list[CollisionEvent]] = [[] for _ in range(count)]
+        best = np.full(count, np.inf)
         request, result_type = fcl.DistanceRequest(), fcl.DistanceResult
         for group in groups:
-            shape, partner, kind = int(shapes[group[0]]), int(partners[group[0]]), kinds[group[0]]
-            group_steps = steps[group].tolist()
+            first = group[0]
+            p, kind = int(plans[first]), kinds[first]
+            shape, partner = int(shapes[first]), int(partners[first])
+            lo, hi = start[p], start[p + 1]
+            group_steps = (steps[group] - lo).tolist()
             if kind == 1:
-                moved = self._relative_travel(poses, shape, partner).tolist()
+                moved = self._relative_travel(poses, shape, partner, slice(lo, hi)).tolist()
             else:
-                moved = travel[:, shape].tolist()
+                moved = travel[lo:hi, shape].tolist()
             moving_obj = self._moving.objects[shape]
             if kind == 0:
                 other, other_name = self._static.objects[partner], self._static.names[partner]
@@ -480,22 +570,21 @@ class CollisionChecker:
             i = 0
             while i < len(group_steps):
                 step = group_steps[i]
-                if stop_at_first and times[step] >= best:
+                when = float(times[lo + step])
+                if stop_at_first and when >= best[p]:
                     break
-                pose = poses[shape][step]
+                pose = poses[shape][lo + step]
                 moving_obj.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))
                 if kind == 1:
-                    pose = poses[partner][step]
+                    pose = poses[partner][lo + step]
                     other.setTransform(fcl.Transform(pose[:3, :3], pose[:3, 3]))
                 gap = fcl.distance(moving_obj, other, request, result_type())
                 if gap <= 0.0:
                     name = self._moving.names[shape]
-                    events.append(
-                        CollisionEvent(
-                            self._kind(name, other_name), name, other_name, float(times[step])
-                        )
+                    events[p].append(
+                        CollisionEvent(self._kind(name, other_name), name, other_name, when)
                     )
-                    best = min(best, float(times[step]))
+                    best[p] = min(best[p], when)
                     break
                 next_step = bisect.bisect_left(moved, moved[step] + gap / _ADVANCE_SAFETY)
                 i = bisect.bisect_left(group_steps, max(next_step, step + 1), i + 1)

@@ -65,10 +65,7 @@ class _Profiles:
         """Positions, velocities, accelerations at `times` (M,), each (M, D); exact."""
         times = np.clip(np.asarray(times, float), 0.0, self.duration)
         dofs = len(self.starts)
-        phase = np.empty((len(times), dofs), dtype=int)
-        for d in range(dofs):
-            phase[:, d] = np.searchsorted(self.starts[d], times, side="right") - 1
-        np.clip(phase, 0, 6, out=phase)
+        phase = (times[:, None, None] >= self.starts[None, :, 1:]).sum(axis=-1)  # (M, D)
         cols = np.arange(dofs)[None, :]
         tau = times[:, None] - self.starts[cols, phase]
         p, v, a, j = (x[cols, phase] for x in (self.p, self.v, self.a, self.j))
@@ -253,6 +250,25 @@ class ThrowRetimer:
             _approach=approach,
             _stop=stop,
         )
+
+    def retime_many(self, policies: np.ndarray) -> list[RetimedThrow | RetimingRefusedError]:
+        """`retime` each of (N, 15) policies; a refused one is returned as its error, in place.
+
+        Raises:
+            PolicyValidationError: a policy is malformed or out of limits.
+        """
+        results: list[RetimedThrow | RetimingRefusedError] = []
+        for policy in np.atleast_2d(policies):
+            try:
+                results.append(self.retime(policy))
+            except RetimingRefusedError as refusal:
+                results.append(refusal)
+        return results
+
+
+def executable(results: list[RetimedThrow | RetimingRefusedError]) -> list[RetimedThrow]:
+    """The throws of `ThrowRetimer.retime_many`'s result that were not refused."""
+    return [r for r in results if isinstance(r, RetimedThrow)]
 
 
 def sample_ruckig(trajectory: Trajectory, times: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
+import pybullet as pb
 import pytest
+from scipy.spatial import ConvexHull
 
-from gpn_hil.baxter import BaxterModel
+from gpn_hil.baxter import BaxterModel, read_collada_vertices, robot_data_share_dir
 from gpn_hil.collision import CollisionChecker
 from gpn_hil.forward_model import ForwardModel
-from gpn_hil.obstacles import BoxObstacle
+from gpn_hil.obstacles import BoxObstacle, OcclusionSettings, random_occlusion_map, robot_keep_out
 from gpn_hil.policy import sample_valid_policies
-from gpn_hil.retiming import RetimingRefusedError, ThrowRetimer
+from gpn_hil.retiming import RetimingRefusedError, ThrowRetimer, executable
+from gpn_hil.robot_geometry import HULL_MARGIN
 from robot_emulator.world import BaxterEmulator
 from tests.test_emulator import CLEAN_THROW
 
@@ -113,3 +116,64 @@ def test_shared_allowed_pairs_cover_links_touching_at_start(model) -> None:
     # Links three joints apart on the arm are checked.
     assert not geometry.is_allowed("right_upper_elbow_visual", "right_upper_forearm")
     assert "right_gripper" in geometry.gripper_links
+
+
+def test_batch_check_equals_single_checks(model, retimer) -> None:
+    keep_out = tuple(tuple(v) for v in robot_keep_out(model))
+    obstacles = random_occlusion_map(
+        OcclusionSettings(rate=0.06, keep_out=keep_out), np.random.default_rng(2)
+    ).obstacles
+    checker = CollisionChecker(model, obstacles)
+    plans = executable(
+        retimer.retime_many(sample_valid_policies(40, model, np.random.default_rng(13)))
+    )
+    for stop in (True, False):
+        assert checker.check_many(plans, stop) == [checker.check(p, stop) for p in plans]
+    # a (trajectory, release_time) pair is checked like the retimed throw it was sampled from
+    plan = plans[0]
+    assert checker.check((plan.trajectory, plan.release_time)).collision_free == (
+        checker.check(plan).collision_free
+    )
+
+
+def test_link_poses_match_pybullet(model, emulator) -> None:
+    kinematics = CollisionChecker(model).geometry.kinematics
+    client, robot = emulator.physics_client, emulator.robot
+    infos = [
+        pb.getJointInfo(robot, i, physicsClientId=client)
+        for i in range(pb.getNumJoints(robot, physicsClientId=client))
+    ]
+    links = {info[12].decode(): i for i, info in enumerate(infos)}
+    joints = {info[1].decode(): i for i, info in enumerate(infos)}
+    arm = [joints[name] for name in model.joint_names]
+    q = np.random.default_rng(3).uniform(model.limits.lower, model.limits.upper, size=(5, 7))
+    frames = kinematics.joint_frames(q)
+    try:
+        for n in range(len(q)):
+            for joint, angle in zip(arm, q[n], strict=True):
+                pb.resetJointState(robot, joint, angle, physicsClientId=client)
+            for link, index in links.items():
+                state = pb.getLinkState(
+                    robot, index, computeForwardKinematics=1, physicsClientId=client
+                )
+                pose = kinematics.link_pose(link, frames)
+                pose = pose if pose.ndim == 2 else pose[n]
+                np.testing.assert_allclose(pose[:3, 3], state[4], atol=1e-6)
+    finally:  # the shared emulator restores its snapshot per throw, but leave it tidy
+        for joint, angle in zip(arm, model.start_pose, strict=True):
+            pb.resetJointState(robot, joint, angle, physicsClientId=client)
+
+
+@pytest.mark.parametrize(
+    ("link", "mesh"),
+    [("torso", "torso/base_link_collision.DAE"), ("pedestal", "base/pedestal_link_collision.DAE")],
+)
+def test_padded_hulls_contain_the_mesh(model, link: str, mesh: str) -> None:
+    shape = next(s for s in CollisionChecker(model).geometry.shapes if s.link == link)
+    hull = ConvexHull(shape.vertices)
+    points = read_collada_vertices(
+        robot_data_share_dir() / "robots/baxter_description/meshes" / mesh
+    )
+    # every mesh vertex lies at least HULL_MARGIN inside every face of the padded hull
+    slack = points @ hull.equations[:, :3].T + hull.equations[:, 3]
+    assert slack.max() <= -HULL_MARGIN + 1e-9

@@ -107,3 +107,19 @@ def test_bad_policies_are_refused_naming_the_joint(
 def test_wrong_length_is_refused(retimer: ThrowRetimer) -> None:
     with pytest.raises(PolicyValidationError, match="shape"):
         retimer.retime(np.zeros(13))
+
+
+def test_retime_many_keeps_order_and_returns_refusals(
+    model: BaxterModel, retimer: ThrowRetimer
+) -> None:
+    from gpn_hil.retiming import RetimedThrow, executable
+
+    policies = sample_valid_policies(60, model, np.random.default_rng(21))
+    results = retimer.retime_many(policies)
+    assert len(results) == 60
+    for policy, result in zip(policies, results, strict=True):
+        if isinstance(result, RetimedThrow):
+            np.testing.assert_array_equal(result.policy, policy)
+        else:
+            assert isinstance(result, RetimingRefusedError)
+    assert len(executable(results)) == sum(isinstance(r, RetimedThrow) for r in results)
