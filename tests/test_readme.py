@@ -24,3 +24,17 @@ def test_ci_runs_the_readme_test_command() -> None:
     _, tests = _readme_commands()
     ci_lines = ROOT.joinpath(".ci/run").read_text().splitlines()
     assert tests in ci_lines
+
+
+def test_readme_python_examples_run(tmp_path, monkeypatch) -> None:
+    import re
+
+    blocks = re.findall(r"```python\n(.*?)```", ROOT.joinpath("README.md").read_text(), re.S)
+    assert blocks
+    monkeypatch.chdir(tmp_path)
+    for block in blocks:
+        namespace: dict = {}
+        exec(compile(block, "README.md", "exec"), namespace)
+        for value in namespace.values():
+            if hasattr(value, "close") and type(value).__name__ == "BaxterEmulator":
+                value.close()
