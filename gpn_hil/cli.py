@@ -72,6 +72,76 @@ def _throw_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+SHIPPED_REPERTOIRE = Path(__file__).parent / "data" / "repertoire.npz"
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from gpn_hil.collect import CollectConfig, collect, export_repertoire
+    from gpn_hil.episodes import DatasetError
+
+    if args.quick:
+        config = CollectConfig.quick(seed=args.seed, workers=args.workers)
+    else:
+        config = CollectConfig(episodes=args.episodes, seed=args.seed, workers=args.workers)
+    if config.episodes <= 0 or config.workers <= 0:
+        print("error: --episodes and --workers must be positive", file=sys.stderr)
+        return 2
+    try:
+        manifest = collect(args.out, config, max_shards=args.max_shards)
+    except DatasetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    archive, counts, timing = manifest["archive"], manifest["counts"], manifest["timing_s"]
+    print(
+        f"{counts['episodes']} of {counts['elites']} episodes in {args.out}; archive "
+        f"coverage {archive['coverage']:.1%} of {archive['cells']} cells, QD score "
+        f"{archive['qd_score']:.0f}, {archive['evaluations']} evaluations; time {timing}"
+    )
+    if args.export and counts["episodes"] == counts["elites"]:
+        print(f"wrote {export_repertoire(args.out, args.export)}")
+    return 0
+
+
+def _figure1(args: argparse.Namespace) -> int:
+    from gpn_hil.baxter import BaxterModel
+    from gpn_hil.episodes import DatasetError, EpisodeStore
+    from gpn_hil.kinematics import ArmKinematics
+    from gpn_hil.plots import plot_repertoire
+    from gpn_hil.retiming import ThrowRetimer
+    from robot_emulator.world import BaxterEmulator
+
+    try:
+        if args.dataset:
+            episodes = EpisodeStore(args.dataset).load()
+            policies, landing = episodes.policies, episodes.landing
+        else:
+            with np.load(args.repertoire) as data:
+                policies, landing = data["policies"], data["landing"]
+    except (DatasetError, OSError, KeyError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    model = BaxterModel()
+    retimer = ThrowRetimer(model)
+    rng = np.random.default_rng(args.seed)
+    chosen = rng.choice(len(policies), size=min(args.examples, len(policies)), replace=False)
+    with BaxterEmulator(model=model) as emulator:
+        examples = [emulator.execute(*_executable(retimer, policies[i])) for i in chosen]
+    path = plot_repertoire(
+        landing,
+        examples,
+        ArmKinematics(model),
+        Path(args.out),
+        title="gpn-hil QD repertoire (cf. paper Fig. 1)",
+    )
+    print(f"wrote {path}")
+    return 0
+
+
+def _executable(retimer, policy: np.ndarray):
+    throw = retimer.retime(policy)
+    return throw.trajectory, throw.release_time
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `gpn-hil` and its subcommands."""
     parser = argparse.ArgumentParser(
@@ -119,6 +189,47 @@ def build_parser() -> argparse.ArgumentParser:
         "--realtime", action="store_true", help="pace the simulation to the wall clock"
     )
     demo.set_defaults(handler=_throw_demo)
+
+    collect = sub.add_parser(
+        "collect",
+        help="QD search for a repertoire of throws, each executed in the emulator",
+        description=(
+            "Quality-diversity search (CMA-MAE, pyribs) over 15-D throw policies inside Baxter's "
+            "limits, keeping throws that ruckig can retime and python-fcl finds collision-free; "
+            "measures: landing x, y, apex height, heading offset. Every kept throw is then "
+            "executed in the pybullet emulator on all workers and stored, shard by shard, in a "
+            "versioned dataset. Interrupt it at any time: rerunning the same command resumes."
+        ),
+    )
+    collect.add_argument("--out", default="out/repertoire", help="dataset directory")
+    collect.add_argument("--episodes", type=int, default=15_000, help="throws to keep (15000)")
+    collect.add_argument("--seed", type=int, default=0, help="seed of the whole collection (0)")
+    collect.add_argument("--workers", type=int, default=2, help="emulator processes (2)")
+    collect.add_argument("--quick", action="store_true", help="a small collection (~1 minute)")
+    collect.add_argument(
+        "--export", metavar="NPZ", help="when complete, also write the compact repertoire here"
+    )
+    collect.add_argument("--max-shards", type=int, help=argparse.SUPPRESS)
+    collect.set_defaults(handler=_collect)
+
+    figure = sub.add_parser(
+        "figure1",
+        help="plot the repertoire like the paper's Fig. 1",
+        description=(
+            "Heat map of landing points (50×50 bins) and example arm/ball/landing trajectories "
+            "re-executed in the emulator, from the shipped repertoire or a collected dataset."
+        ),
+    )
+    figure.add_argument(
+        "--repertoire",
+        default=str(SHIPPED_REPERTOIRE),
+        help="compact repertoire .npz (default: the one shipped)",
+    )
+    figure.add_argument("--dataset", help="a collected dataset directory instead")
+    figure.add_argument("--examples", type=int, default=12, help="example throws to draw (12)")
+    figure.add_argument("--seed", type=int, default=0, help="which examples (0)")
+    figure.add_argument("--out", default="out/figure1.png", help="PNG to write")
+    figure.set_defaults(handler=_figure1)
     return parser
 
 

@@ -76,3 +76,62 @@ def plot_throws(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_repertoire(
+    landing: np.ndarray,
+    examples: list[ThrowResult],
+    kinematics: ArmKinematics,
+    path: Path,
+    title: str = "",
+    bins: int = 50,
+) -> Path:
+    """The paper's Fig. 1: landing-point frequency (bins × bins heat map) and example throws.
+
+    Args:
+        landing: (N, 2) landing points of the repertoire, m.
+        examples: a few executed throws to draw (red end effector, blue ball, magenta landing).
+        kinematics: to turn joint angles into end-effector positions.
+        path: PNG to write.
+        title: figure title.
+        bins: heat-map bins per axis.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(13, 5.5))
+    heat = fig.add_subplot(1, 2, 1)
+    landed = landing[np.isfinite(landing).all(axis=1)]
+    span = max(np.abs(landed).max() * 1.05, 0.5)
+    counts, xe, ye = np.histogram2d(
+        landed[:, 0], landed[:, 1], bins=bins, range=[[-span, span], [-span, span]]
+    )
+    image = heat.imshow(
+        counts.T,
+        origin="lower",
+        extent=[xe[0], xe[-1], ye[0], ye[-1]],
+        cmap="viridis",
+        interpolation="nearest",
+    )
+    fig.colorbar(image, ax=heat, label="landings per bin")
+    heat.scatter([0], [0], marker="s", color="red", s=50, label="Baxter (facing +x)")
+    heat.set_xlabel("x (m)")
+    heat.set_ylabel("y (m)")
+    heat.set_title(f"{len(landed)} landing points, {bins}×{bins} bins")
+    heat.legend(loc="upper right", fontsize=8)
+    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    for result in examples:
+        tool = kinematics.forward(result.arm_positions)["tool_position"]
+        ax3.plot(*tool.T, color="red", lw=1.0)
+        ax3.plot(*result.ball_positions.T, color="tab:blue", lw=0.8)
+        if result.landing_point is not None:
+            ax3.scatter(*result.landing_point, 0.0, color="magenta", s=12)
+    ax3.set_xlabel("x (m)")
+    ax3.set_ylabel("y (m)")
+    ax3.set_zlabel("z (m)")
+    ax3.set_title("example throws: end effector, ball, landing")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
