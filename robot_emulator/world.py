@@ -212,10 +212,11 @@ class BaxterEmulator:
             self.floor, self.robot, -1, self._link_index["pedestal"], 0, physicsClientId=c
         )
         self._reset_robot(self.model.start_pose)
-        self.allowed_self_contacts = self._disable_allowed_pairs()  # sorted link-name pairs
+        self.allowed_self_contacts = self._apply_collision_filters()  # sorted link-name pairs
         self._forces = self._motor_forces()
 
-    def _disable_allowed_pairs(self) -> frozenset[tuple[str, str]]:
+    def _apply_collision_filters(self) -> frozenset[tuple[str, str]]:
+        # Allowed robot pairs, and the ball against the gripper holding it, never collide.
         geometry = robot_geometry(self.model)
         index = self._link_index
         for a, b in geometry.allowed:
@@ -238,18 +239,12 @@ class BaxterEmulator:
         # Baxter's s1 has a gravity-compensating spring and its joint controller adds gravity
         # feed-forward, so the URDF effort limit is headroom *above* holding the arm up. pybullet
         # motors must also carry gravity, hence effort + the gravity torque at the start pose.
-        zeros = [0.0] * pb.getNumJoints(self.robot, physicsClientId=self._client)
-        movable = [
-            i
-            for i in range(len(zeros))
-            if pb.getJointInfo(self.robot, i, physicsClientId=self._client)[2] != pb.JOINT_FIXED
-        ]
-        q = [pb.getJointState(self.robot, i, physicsClientId=self._client)[0] for i in movable]
+        # Every other joint is frozen, so the arm's are the only degrees of freedom, in order.
+        q = [pb.getJointState(self.robot, i, physicsClientId=self._client)[0] for i in self._arm]
         gravity = pb.calculateInverseDynamics(
-            self.robot, q, [0.0] * len(q), [0.0] * len(q), physicsClientId=self._client
+            self.robot, q, [0.0] * 7, [0.0] * 7, physicsClientId=self._client
         )
-        by_joint = dict(zip(movable, gravity, strict=True))
-        return self.model.limits.effort + np.abs([by_joint[i] for i in self._arm])
+        return self.model.limits.effort + np.abs(gravity)
 
     def _reset_robot(self, arm_positions: np.ndarray) -> None:
         for joint, q in zip(self._arm, arm_positions, strict=True):

@@ -1,0 +1,51 @@
+"""The repertoire shipped in gpn_hil/data, made by `gpn-hil collect` (its record says how)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.retiming import ThrowRetimer
+
+
+@pytest.fixture(scope="module")
+def shipped() -> dict[str, np.ndarray]:
+    with np.load(SHIPPED_REPERTOIRE) as data:
+        return {key: data[key] for key in data.files}
+
+
+def test_record_names_command_seed_and_checksum(shipped) -> None:
+    from gpn_hil.episodes import sha256_of
+
+    record = json.loads(SHIPPED_REPERTOIRE.with_suffix(".json").read_text())
+    assert (
+        "gpn-hil collect" in record["created_by"] or "gpn_hil.cli collect" in record["created_by"]
+    )
+    assert record["seed"] == 0
+    assert record["sha256"] == sha256_of(SHIPPED_REPERTOIRE)
+    assert record["counts"]["episodes"] == len(shipped["policies"]) >= 15_000
+
+
+def test_shipped_policies_are_valid_and_diverse(shipped, model) -> None:
+    from gpn_hil.policy import validate_policies
+
+    validate_policies(shipped["policies"], model)
+    assert shipped["measures"].shape == (len(shipped["policies"]), 4)
+    # many different throws per landing area: distinct apex/heading cells within 25 cm squares
+    cells = np.floor(shipped["landing"] / 0.25).astype(int)
+    _, per_cell = np.unique(cells, axis=0, return_counts=True)
+    assert np.median(per_cell) >= 5
+
+
+def test_random_shipped_episodes_land_where_recorded(shipped, emulator, model) -> None:
+    retimer = ThrowRetimer(model)
+    rng = np.random.default_rng()  # a different sample every run
+    for index in rng.choice(len(shipped["policies"]), size=6, replace=False):
+        throw = retimer.retime(shipped["policies"][index])
+        result = emulator.execute(throw.trajectory, throw.release_time)
+        assert result.landing_point is not None, f"episode {index} did not land"
+        error = np.linalg.norm(result.landing_point - shipped["landing"][index])
+        assert error < 0.02, f"episode {index} landed {error * 100:.1f} cm from its record"
