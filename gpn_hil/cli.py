@@ -87,7 +87,7 @@ def _collect(args: argparse.Namespace) -> int:
         print("error: --episodes and --workers must be positive", file=sys.stderr)
         return 2
     try:
-        manifest = collect(args.out, config, max_shards=args.max_shards)
+        manifest = collect(args.out, config)
     except DatasetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -209,7 +209,6 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument(
         "--export", metavar="NPZ", help="when complete, also write the compact repertoire here"
     )
-    collect.add_argument("--max-shards", type=int, help=argparse.SUPPRESS)
     collect.set_defaults(handler=_collect)
 
     figure = sub.add_parser(

@@ -164,16 +164,13 @@ def _stack(index: np.ndarray, episodes: list[dict]) -> dict[str, np.ndarray]:
     return {"index": index, **arrays}
 
 
-def collect(
-    out: str | Path, config: CollectConfig, progress: bool = True, max_shards: int | None = None
-) -> dict:
+def collect(out: str | Path, config: CollectConfig, progress: bool = True) -> dict:
     """Run (or resume) a collection into `out`.
 
     Args:
         out: dataset directory.
         config: `CollectConfig`.
         progress: show progress bars.
-        max_shards: stop after writing this many shards (for tests of resumption).
 
     Returns:
         The final manifest.
@@ -207,8 +204,6 @@ def collect(
         )
     policies = store.elites()["policies"]
     missing = store.missing_shards(config.shard_size)
-    if max_shards is not None:
-        missing = missing[:max_shards]
     done = store.manifest()["counts"]["episodes"]
     execute_start = time.perf_counter()
     bar = tqdm(

@@ -66,10 +66,15 @@ def plot_throws(
     ax2.grid(alpha=0.3)
     ax2.legend(loc="best", fontsize=8)
     ax2.set_title("top view")
+    return _finish(fig, ax3, "end effector (red), ball (blue), landing (magenta)", title, path)
+
+
+def _finish(fig: plt.Figure, ax3: plt.Axes, subtitle: str, title: str, path: Path) -> Path:
+    # Shared by the figures: label the 3-D view, title, save, free the figure.
     ax3.set_xlabel("x (m)")
     ax3.set_ylabel("y (m)")
     ax3.set_zlabel("z (m)")
-    ax3.set_title("end effector (red), ball (blue), landing (magenta)")
+    ax3.set_title(subtitle)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -125,13 +130,4 @@ def plot_repertoire(
         ax3.plot(*result.ball_positions.T, color="tab:blue", lw=0.8)
         if result.landing_point is not None:
             ax3.scatter(*result.landing_point, 0.0, color="magenta", s=12)
-    ax3.set_xlabel("x (m)")
-    ax3.set_ylabel("y (m)")
-    ax3.set_zlabel("z (m)")
-    ax3.set_title("example throws: end effector, ball, landing")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, ax3, "example throws: end effector, ball, landing", title, path)

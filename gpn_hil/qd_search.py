@@ -28,7 +28,6 @@ import numpy as np
 from ribs.archives import GridArchive
 from ribs.emitters import EvolutionStrategyEmitter, GaussianEmitter
 from ribs.schedulers import Scheduler
-from tqdm import tqdm
 
 from gpn_hil.baxter import BaxterModel
 from gpn_hil.collision import CollisionChecker
@@ -86,13 +85,11 @@ class Evaluation:
         objective: (N,) 4 − release speed, or −1 when invalid.
         measures: (N, 4) landing x, y (m), apex height (m), heading offset (rad); forward model.
         valid: (N,) bool.
-        throws: the retimed throws, None where refused.
     """
 
     objective: np.ndarray
     measures: np.ndarray
     valid: np.ndarray
-    throws: list[RetimedThrow | None]
 
 
 def throw_measures(prediction: ThrowPrediction, gravity: float) -> np.ndarray:
@@ -142,7 +139,7 @@ class ThrowEvaluator:
         for i, report in zip(executable, reports, strict=True):
             valid[i] = report.collision_free
         objective = np.where(valid, MAX_SPEED - speed, INVALID)
-        return Evaluation(objective, measures, valid, throws)
+        return Evaluation(objective, measures, valid)
 
 
 class QDSearch:
@@ -206,19 +203,6 @@ class QDSearch:
         self.scheduler.tell(evaluation.objective, evaluation.measures)
         self.evaluations += len(solutions)
         self.valid_evaluations += int(evaluation.valid.sum())
-
-    def run(self, progress: bool = True) -> None:
-        """All `config.iterations` rounds, with a progress bar."""
-        bar = tqdm(
-            range(self.config.iterations),
-            desc="QD search",
-            unit="it",
-            disable=not progress,
-            mininterval=1.0,
-        )
-        for _ in bar:
-            self.step()
-            bar.set_postfix(elites=self.elite_count(), valid=f"{self.valid_share():.0%}")
 
     def valid_share(self) -> float:
         """Share of evaluated candidates that were valid."""
