@@ -137,6 +137,39 @@ def _figure1(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from gpn_hil.baxter import BaxterModel
+    from gpn_hil.gpn import CheckpointError, GPNConfig, GPNTrainer
+
+    with np.load(args.repertoire) as data:
+        policies, landing = data["policies"], data["landing"]
+    landed = np.isfinite(landing).all(axis=1)
+    config = GPNConfig(
+        epochs=args.epochs,
+        seed=args.seed,
+        generator_steps=args.generator_steps,
+        batch_size=args.batch_size,
+    )
+    trainer = GPNTrainer(policies[landed], landing[landed], config, BaxterModel())
+    out = Path(args.out)
+    if out.exists() and not args.restart:
+        try:
+            trainer.resume(out)
+        except CheckpointError as exc:
+            print(f"error: {exc} (or pass --restart to overwrite it)", file=sys.stderr)
+            return 2
+        print(f"resuming {out} at epoch {trainer.epoch}")
+    history = trainer.train(checkpoint=out)
+    if history:
+        last = history[-1]
+        print(
+            f"epoch {last['epoch']}: generator {last['g_adversarial']:.3f}, discriminator "
+            f"{last['d_loss']:.3f}, landing reconstruction {last['landing_error_m']:.3f} m"
+        )
+    print(f"wrote {out}")
+    return 0
+
+
 def _executable(retimer, policy: np.ndarray):
     throw = retimer.retime(policy)
     return throw.trajectory, throw.release_time
@@ -229,6 +262,34 @@ def build_parser() -> argparse.ArgumentParser:
     figure.add_argument("--seed", type=int, default=0, help="which examples (0)")
     figure.add_argument("--out", default="out/figure1.png", help="PNG to write")
     figure.set_defaults(handler=_figure1)
+
+    train = sub.add_parser(
+        "train",
+        help="train the GPN, p(policy | landing point), on a repertoire",
+        description=(
+            "Train the conditional GAN of the paper (Eq. 2) on a repertoire's policies and "
+            "landing points: Adam lr 2e-4, batch 250, 1000 epochs, 20 generator updates per "
+            "discriminator update by default. Checkpoints are written atomically every 50 "
+            "epochs; rerunning the same command resumes from the checkpoint."
+        ),
+    )
+    train.add_argument(
+        "--repertoire",
+        default=str(SHIPPED_REPERTOIRE),
+        help="compact repertoire .npz (default: the one shipped)",
+    )
+    train.add_argument("--out", default="out/gpn.pt", help="checkpoint to write (out/gpn.pt)")
+    train.add_argument("--epochs", type=int, default=1000, help="total epochs (1000)")
+    train.add_argument("--batch-size", type=int, default=250, help="batch size (250)")
+    train.add_argument(
+        "--generator-steps",
+        type=int,
+        default=20,
+        help="generator updates per discriminator update (20)",
+    )
+    train.add_argument("--seed", type=int, default=0, help="seed (0)")
+    train.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")
+    train.set_defaults(handler=_train)
     return parser
 
 
