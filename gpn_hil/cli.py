@@ -159,15 +159,41 @@ def _train(args: argparse.Namespace) -> int:
             print(f"error: {exc} (or pass --restart to overwrite it)", file=sys.stderr)
             return 2
         print(f"resuming {out} at epoch {trainer.epoch}")
-    history = trainer.train(checkpoint=out)
-    if history:
-        last = history[-1]
-        print(
-            f"epoch {last['epoch']}: generator {last['g_adversarial']:.3f}, discriminator "
-            f"{last['d_loss']:.3f}, landing reconstruction {last['landing_error_m']:.3f} m"
-        )
-    print(f"wrote {out}")
+    trainer.train(checkpoint=out)
+    if not trainer.history:
+        print("error: nothing trained (is --epochs above 0?)", file=sys.stderr)
+        return 2
+    last = trainer.history[-1]
+    print(
+        f"epoch {last['epoch']}: generator {last['g_adversarial']:.3f}, discriminator "
+        f"{last['d_loss']:.3f}, landing reconstruction {last['landing_error_m']:.3f} m"
+    )
+    _write_record(out, args, trainer)
+    print(f"wrote {out} and {out.with_suffix('.json')}")
     return 0
+
+
+def _write_record(out: Path, args: argparse.Namespace, trainer) -> None:
+    # What made the checkpoint, beside it, as for the shipped repertoire.
+    import json
+    from dataclasses import asdict
+
+    from gpn_hil.collect import code_version
+    from gpn_hil.episodes import sha256_of, write_atomic
+
+    record = {
+        "created_by": "gpn-hil " + " ".join(sys.argv[1:]),
+        "seed": trainer.config.seed,
+        "config": asdict(trainer.config),
+        "repertoire": str(args.repertoire),
+        "dataset_sha256": trainer.checksum,
+        "epochs": trainer.epoch,
+        "final": trainer.history[-1],
+        "code_version": code_version(),
+        "checkpoint_sha256": sha256_of(out),
+    }
+    text = json.dumps(record, indent=2).encode()
+    write_atomic(out.with_suffix(".json"), lambda handle: handle.write(text))
 
 
 def _executable(retimer, policy: np.ndarray):

@@ -123,7 +123,8 @@ def _search(config: CollectConfig, progress: bool) -> tuple[dict, dict]:
 _worker: dict = {}
 
 
-def _start_worker() -> None:
+def start_emulator_worker() -> None:
+    """Pool initializer: this process's own retimer and emulator, for `execute_episode`."""
     from robot_emulator.world import BaxterEmulator
 
     model = BaxterModel()
@@ -214,7 +215,7 @@ def collect(out: str | Path, config: CollectConfig, progress: bool = True) -> di
         disable=not progress,
         mininterval=1.0,
     )
-    with mp.get_context("spawn").Pool(config.workers, initializer=_start_worker) as pool:
+    with mp.get_context("spawn").Pool(config.workers, initializer=start_emulator_worker) as pool:
         for shard in missing:
             rows = np.arange(
                 shard * config.shard_size, min((shard + 1) * config.shard_size, len(policies))

@@ -119,6 +119,7 @@ def test_checkpoint_from_another_model_definition_is_refused(data, model, tmp_pa
 
 
 def test_train_command_resumes(tmp_path: Path) -> None:
+    import json
     import subprocess
     import sys
 
@@ -141,6 +142,9 @@ def test_train_command_resumes(tmp_path: Path) -> None:
     assert second.returncode == 0, second.stderr
     assert "resuming" in second.stdout and "at epoch 1" in second.stdout
     assert GPNSampler(out).meta["epoch"] == 2
+    record = json.loads(out.with_suffix(".json").read_text())
+    assert record["epochs"] == 2 and record["seed"] == 0
+    assert record["created_by"].startswith("gpn-hil train --out")
     clash = subprocess.run(
         [*command, "--epochs", "3", "--seed", "7"], capture_output=True, text=True, timeout=300
     )

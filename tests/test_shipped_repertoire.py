@@ -49,3 +49,22 @@ def test_random_shipped_episodes_land_where_recorded(shipped, emulator, model) -
         assert result.landing_point is not None, f"episode {index} did not land"
         error = np.linalg.norm(result.landing_point - shipped["landing"][index])
         assert error < 0.02, f"episode {index} landed {error * 100:.1f} cm from its record"
+
+
+def test_shipped_gpn_was_trained_on_the_shipped_repertoire(shipped, model) -> None:
+    from gpn_hil.episodes import sha256_of
+    from gpn_hil.gpn import GPNSampler, dataset_checksum
+    from gpn_hil.policy import validate_policies
+
+    path = SHIPPED_REPERTOIRE.with_name("gpn.pt")
+    record = json.loads(path.with_suffix(".json").read_text())
+    assert record["created_by"].startswith("gpn-hil train") and record["seed"] == 0
+    assert record["checkpoint_sha256"] == sha256_of(path)
+    assert record["config"]["generator_steps"] == 20 and record["epochs"] == 1000
+    landed = np.isfinite(shipped["landing"]).all(axis=1)
+    expected = dataset_checksum(shipped["policies"][landed], shipped["landing"][landed])
+    sampler = GPNSampler(path)
+    assert sampler.meta["dataset_sha256"] == record["dataset_sha256"] == expected
+    samples = sampler.sample(shipped["landing"][:5], 50, seed=0)
+    validate_policies(samples.policies.reshape(-1, 15), model)
+    assert not samples.extrapolated.any()

@@ -1,0 +1,158 @@
+"""GPN quality in the emulator against plain repertoire lookup (issue #5 item 5).
+
+Targets: a 5×5 grid over the central 90 % (5th–95th percentile box) of the repertoire's landing
+points; a grid point in a cell the repertoire never reaches (the GPN flags it as extrapolation,
+e.g. inside the ring around the robot) is moved to the nearest repertoire landing point. For each
+target, 10 policies from each method are retimed and executed in the pybullet emulator:
+
+- GPN: 10 raw samples of p(π | c) (the paper's protocol; no filtering).
+- Lookup: the 10 repertoire throws whose recorded landing is nearest the target (paper IV.A).
+
+Per target: landing RMSE (a throw that is not executable or does not land counts as missing and
+is reported separately); diversity, the paper's: the ball trajectories' 32 waypoints equally
+spaced in time, the standard deviation across the 10 throws at each waypoint (root of the summed
+per-axis variances), averaged over waypoints; self-collision-free share by the python-fcl check
+(paper: 98.4 %); and mode coverage, the number of distinct (apex-height, heading-offset) cells of
+the QD archive (6 × 6) among the 10 throws: distinct ways to reach the same point.
+
+    python benchmarks/gpn_quality.py [--checkpoint gpn_hil/data/gpn.pt] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+
+import numpy as np
+
+from gpn_hil.baxter import BaxterModel
+from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.collect import execute_episode, start_emulator_worker
+from gpn_hil.collision import CollisionChecker
+from gpn_hil.forward_model import ForwardModel
+from gpn_hil.gpn import GPNSampler
+from gpn_hil.qd_search import SearchConfig, throw_measures
+from gpn_hil.retiming import RetimedThrow, ThrowRetimer
+
+SHIPPED_MODEL = SHIPPED_REPERTOIRE.with_name("gpn.pt")
+
+
+def targets_grid(landing: np.ndarray, sampler: GPNSampler) -> np.ndarray:
+    """(25, 2) targets over the repertoire's landing area (see the module docstring)."""
+    low, high = np.percentile(landing, 5, axis=0), np.percentile(landing, 95, axis=0)
+    xs, ys = np.linspace(low[0], high[0], 5), np.linspace(low[1], high[1], 5)
+    grid = np.array([[x, y] for x in xs for y in ys])
+    outside = sampler.is_extrapolation(grid)
+    for i in np.flatnonzero(outside):
+        grid[i] = landing[np.argmin(np.linalg.norm(landing - grid[i], axis=1))]
+    return grid
+
+
+def style_cells(policies: np.ndarray, model: BaxterModel) -> np.ndarray:
+    """(N, 2) apex-height and heading-offset bins of the QD archive for each policy."""
+    config = SearchConfig()
+    measures = throw_measures(
+        ForwardModel(model).predict(policies, validate=False), model.config.gravity
+    )
+    bins = []
+    for column, (low, high), count in (
+        (2, config.apex_z, config.cells[2]),
+        (3, config.heading, config.cells[3]),
+    ):
+        edges = np.linspace(low, high, count + 1)[1:-1]
+        bins.append(np.digitize(measures[:, column], edges))
+    return np.column_stack(bins)
+
+
+def evaluate(method: str, per_target: list[np.ndarray], targets: np.ndarray, pool, model) -> dict:
+    retimer, checker = ThrowRetimer(model), CollisionChecker(model)
+    rows = []
+    for target, policies in zip(targets, per_target, strict=True):
+        throws = retimer.retime_many(policies)
+        executable = [
+            p for p, t in zip(policies, throws, strict=True) if isinstance(t, RetimedThrow)
+        ]
+        free = [
+            r.collision_free
+            for r in checker.check_many([t for t in throws if isinstance(t, RetimedThrow)])
+        ]
+        episodes = pool.map(execute_episode, executable) if executable else []
+        landed = [e for e in episodes if np.isfinite(e["landing"]).all()]
+        errors = np.array([np.linalg.norm(e["landing"] - target) for e in landed])
+        balls = np.array([e["ball_positions"] for e in landed])
+        diversity = (
+            float(np.sqrt(balls.var(axis=0).sum(axis=-1)).mean()) if len(landed) > 1 else 0.0
+        )
+        rows.append(
+            {
+                "target": target.tolist(),
+                "rmse_m": float(np.sqrt(np.mean(errors**2))) if len(errors) else float("nan"),
+                "diversity_m": diversity,
+                "executable": len(executable),
+                "landed": len(landed),
+                "collision_free_share": float(np.mean(free)) if free else 0.0,
+                "modes": len({tuple(c) for c in style_cells(np.array(executable), model)})
+                if executable
+                else 0,
+            }
+        )
+    rmse = np.array([r["rmse_m"] for r in rows])
+    diversity = np.array([r["diversity_m"] for r in rows])
+    accuracy = np.clip(1 - rmse, 0, None)
+    harmonic = np.where(
+        accuracy + diversity > 0,
+        2 * accuracy * diversity / np.maximum(accuracy + diversity, 1e-12),
+        0.0,
+    )
+    summary = {
+        "method": method,
+        "rmse_m_median": float(np.nanmedian(rmse)),
+        "diversity_m_median": float(np.median(diversity)),
+        "harmonic_mean_median": float(np.nanmedian(harmonic)),
+        "collision_free_share": float(np.mean([r["collision_free_share"] for r in rows])),
+        "executable_share": float(np.mean([r["executable"] for r in rows]) / 10),
+        "landed_share": float(np.mean([r["landed"] for r in rows]) / 10),
+        "modes_median": float(np.median([r["modes"] for r in rows])),
+    }
+    return {"summary": summary, "targets": rows}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", default=str(SHIPPED_MODEL))
+    parser.add_argument("--repertoire", default=str(SHIPPED_REPERTOIRE))
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", help="also write every number here")
+    args = parser.parse_args()
+    model = BaxterModel()
+    sampler = GPNSampler(args.checkpoint)
+    with np.load(args.repertoire) as data:
+        policies, landing = data["policies"], data["landing"]
+    targets = targets_grid(landing, sampler)
+    samples = sampler.sample(targets, 10, seed=args.seed).policies
+    nearest = [policies[np.argsort(np.linalg.norm(landing - t, axis=1))[:10]] for t in targets]
+    with mp.get_context("spawn").Pool(args.workers, initializer=start_emulator_worker) as pool:
+        results = [
+            evaluate("GPN", list(samples), targets, pool, model),
+            evaluate("QD lookup", nearest, targets, pool, model),
+        ]
+    print(
+        f"{'method':<10} {'RMSE':>8} {'diversity':>10} {'harmonic':>9} {'fcl-free':>9} "
+        f"{'executable':>10} {'landed':>7} {'modes':>6}   (medians over 25 targets)"
+    )
+    for result in results:
+        s = result["summary"]
+        print(
+            f"{s['method']:<10} {s['rmse_m_median']:>7.3f}m {s['diversity_m_median']:>9.3f}m "
+            f"{s['harmonic_mean_median']:>9.3f} {s['collision_free_share']:>9.1%} "
+            f"{s['executable_share']:>10.1%} {s['landed_share']:>7.1%} {s['modes_median']:>6.1f}"
+        )
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(results, handle, indent=2)
+
+
+if __name__ == "__main__":
+    main()
