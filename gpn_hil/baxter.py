@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from gpn_hil.config import RIGHT_ARM_JOINTS, BaxterConfig
+from gpn_hil.files import write_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -144,10 +145,7 @@ def resolved_urdf_path(frozen_joints: tuple[tuple[str, float], ...] = ()) -> Pat
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
     path = _cache_dir() / f"baxter_resolved_{digest}.urdf"
     if not path.exists():
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".urdf.tmp")
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
+        write_atomic(path, lambda handle: handle.write(text.encode()))
     return path
 
 

@@ -175,11 +175,10 @@ def _train(args: argparse.Namespace) -> int:
 
 def _write_record(out: Path, args: argparse.Namespace, trainer) -> None:
     # What made the checkpoint, beside it, as for the shipped repertoire.
-    import json
     from dataclasses import asdict
 
     from gpn_hil.collect import code_version
-    from gpn_hil.episodes import sha256_of, write_atomic
+    from gpn_hil.files import sha256_of, write_json
 
     record = {
         "created_by": "gpn-hil " + " ".join(sys.argv[1:]),
@@ -192,8 +191,7 @@ def _write_record(out: Path, args: argparse.Namespace, trainer) -> None:
         "code_version": code_version(),
         "checkpoint_sha256": sha256_of(out),
     }
-    text = json.dumps(record, indent=2).encode()
-    write_atomic(out.with_suffix(".json"), lambda handle: handle.write(text))
+    write_json(out.with_suffix(".json"), record)
 
 
 def _executable(retimer, policy: np.ndarray):

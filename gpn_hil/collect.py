@@ -28,8 +28,8 @@ from gpn_hil.episodes import (
     DatasetError,
     EpisodeStore,
     save_npz,
-    write_atomic,
 )
+from gpn_hil.files import write_json
 from gpn_hil.policy import sample_valid_policies
 from gpn_hil.qd_search import QDSearch, SearchConfig, ThrowEvaluator
 from gpn_hil.retiming import ThrowRetimer
@@ -256,6 +256,5 @@ def export_repertoire(dataset: str | Path, path: str | Path) -> Path:
     }
     record["sha256"] = digest
     record["source_dataset"] = str(dataset)
-    text = json.dumps(record, indent=2, sort_keys=True).encode()
-    write_atomic(path.with_suffix(".json"), lambda handle: handle.write(text))
+    write_json(path.with_suffix(".json"), record, sort_keys=True)
     return path

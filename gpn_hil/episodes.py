@@ -25,14 +25,13 @@ resumes at the first missing shard, and nothing is lost or duplicated.
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from gpn_hil.files import sha256_of, write_atomic, write_json
 
 DATASET_FORMAT = "gpn-hil/episodes"
 DATASET_VERSION = 1
@@ -53,31 +52,6 @@ EPISODE_FIELDS = (
 
 class DatasetError(RuntimeError):
     """A dataset that cannot be used as asked; the message names the file and what to do."""
-
-
-def sha256_of(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def write_atomic(path: Path, write) -> None:
-    """Call `write(handle)` on a temporary file beside `path`, then rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; datasets are shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def save_npz(path: Path, **arrays: np.ndarray) -> str:
@@ -141,8 +115,7 @@ class EpisodeStore:
 
     def write_manifest(self, manifest: dict) -> None:
         """Atomically replace the manifest."""
-        text = json.dumps(manifest, indent=2, sort_keys=True).encode()
-        write_atomic(self.manifest_path, lambda handle: handle.write(text))
+        write_json(self.manifest_path, manifest, sort_keys=True)
 
     def create(self, elites: dict[str, np.ndarray], manifest: dict) -> dict:
         """Start a dataset from the search's elites; returns the manifest written."""

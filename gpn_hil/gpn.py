@@ -26,7 +26,7 @@ from torch import nn
 from tqdm import tqdm
 
 from gpn_hil.baxter import BaxterModel
-from gpn_hil.episodes import write_atomic
+from gpn_hil.files import write_atomic
 from gpn_hil.policy import policy_lower_upper
 
 CHECKPOINT_FORMAT = "gpn-hil/gpn-checkpoint"

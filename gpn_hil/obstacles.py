@@ -21,12 +21,12 @@ Units are metres and radians in the world frame (robot at the origin facing +x, 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from gpn_hil.files import write_json
 
 MAP_FORMAT = "gpn-hil/obstacle-map"
 MAP_VERSION = 1
@@ -140,10 +140,6 @@ class ObstacleMap:
                 raise ObstacleMapError(f"{source}: obstacle {i}: {exc}") from exc
         return cls(tuple(boxes), str(data.get("description", "")))
 
-    def to_json(self) -> str:
-        """JSON text of this map."""
-        return json.dumps(self.to_dict(), indent=2)
-
     @classmethod
     def load(cls, path: str | Path) -> ObstacleMap:
         """Read a map file; raises `ObstacleMapError` for unreadable or malformed files."""
@@ -158,13 +154,7 @@ class ObstacleMap:
 
     def save(self, path: str | Path) -> Path:
         """Write the map atomically (a temporary file renamed into place)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as handle:
-            handle.write(self.to_json())
-        os.replace(tmp, path)
-        return path
+        return write_json(path, self.to_dict())
 
     def check_clear_of(self, keep_out: tuple[np.ndarray, np.ndarray], source: str = "map") -> None:
         """Refuse obstacles whose floor footprint overlaps the `keep_out` (low, high) x-y box."""

@@ -18,7 +18,7 @@ def shipped() -> dict[str, np.ndarray]:
 
 
 def test_record_names_command_seed_and_checksum(shipped) -> None:
-    from gpn_hil.episodes import sha256_of
+    from gpn_hil.files import sha256_of
 
     record = json.loads(SHIPPED_REPERTOIRE.with_suffix(".json").read_text())
     assert (
@@ -52,7 +52,7 @@ def test_random_shipped_episodes_land_where_recorded(shipped, emulator, model) -
 
 
 def test_shipped_gpn_was_trained_on_the_shipped_repertoire(shipped, model) -> None:
-    from gpn_hil.episodes import sha256_of
+    from gpn_hil.files import sha256_of
     from gpn_hil.gpn import GPNSampler, dataset_checksum
     from gpn_hil.policy import validate_policies
 
