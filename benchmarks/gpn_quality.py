@@ -1,11 +1,13 @@
-"""GPN quality in the emulator against plain repertoire lookup (issue #5 item 5).
+"""Generative model quality in the emulator against plain repertoire lookup (issue #5 items 5, 6).
 
 Targets: a 5×5 grid over the central 90 % (5th–95th percentile box) of the repertoire's landing
 points; a grid point in a cell the repertoire never reaches (the GPN flags it as extrapolation,
 e.g. inside the ring around the robot) is moved to the nearest repertoire landing point. For each
 target, 10 policies from each method are retimed and executed in the pybullet emulator:
 
-- GPN: 10 raw samples of p(π | c) (the paper's protocol; no filtering).
+- each checkpoint given (GPN, flow matching): 10 raw samples of p(π | c) (the paper's protocol;
+  no filtering), or with --candidates N > 10, the 10 of N samples whose expected landing is
+  nearest the target (the model's own ranking, as a planner would use it).
 - Lookup: the 10 repertoire throws whose recorded landing is nearest the target (paper IV.A).
 
 Per target: landing RMSE (a throw that is not executable or does not land counts as missing and
@@ -15,7 +17,8 @@ per-axis variances), averaged over waypoints; self-collision-free share by the p
 (paper: 98.4 %); and mode coverage, the number of distinct (apex-height, heading-offset) cells of
 the QD archive (6 × 6) among the 10 throws: distinct ways to reach the same point.
 
-    python benchmarks/gpn_quality.py [--checkpoint gpn_hil/data/gpn.pt] [--workers 2]
+    python benchmarks/gpn_quality.py [--checkpoint gpn_hil/data/gpn.pt out/flow.pt ...]
+        [--candidates 10] [--workers 2] [--json out.json]
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+from pathlib import Path
 
 import numpy as np
 
@@ -31,14 +35,14 @@ from gpn_hil.cli import SHIPPED_REPERTOIRE
 from gpn_hil.collect import execute_episode, start_emulator_worker
 from gpn_hil.collision import CollisionChecker
 from gpn_hil.forward_model import ForwardModel
-from gpn_hil.gpn import GPNSampler
+from gpn_hil.generative import PolicySampler, load_sampler
 from gpn_hil.qd_search import SearchConfig, throw_measures
 from gpn_hil.retiming import RetimedThrow, ThrowRetimer
 
 SHIPPED_MODEL = SHIPPED_REPERTOIRE.with_name("gpn.pt")
 
 
-def targets_grid(landing: np.ndarray, sampler: GPNSampler) -> np.ndarray:
+def targets_grid(landing: np.ndarray, sampler: PolicySampler) -> np.ndarray:
     """(25, 2) targets over the repertoire's landing area (see the module docstring)."""
     low, high = np.percentile(landing, 5, axis=0), np.percentile(landing, 95, axis=0)
     xs, ys = np.linspace(low[0], high[0], 5), np.linspace(low[1], high[1], 5)
@@ -120,35 +124,44 @@ def evaluate(method: str, per_target: list[np.ndarray], targets: np.ndarray, poo
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", default=str(SHIPPED_MODEL))
+    parser.add_argument("--checkpoint", nargs="+", default=[str(SHIPPED_MODEL)])
+    parser.add_argument("--candidates", type=int, default=10, help="samples to rank per target")
     parser.add_argument("--repertoire", default=str(SHIPPED_REPERTOIRE))
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write every number here")
     args = parser.parse_args()
     model = BaxterModel()
-    sampler = GPNSampler(args.checkpoint)
+    samplers = {path: load_sampler(path) for path in args.checkpoint}
     with np.load(args.repertoire) as data:
         policies, landing = data["policies"], data["landing"]
-    targets = targets_grid(landing, sampler)
-    samples = sampler.sample(targets, 10, seed=args.seed).policies
-    nearest = [policies[np.argsort(np.linalg.norm(landing - t, axis=1))[:10]] for t in targets]
+    targets = targets_grid(landing, next(iter(samplers.values())))
+    chosen = {}
+    for path, sampler in samplers.items():
+        samples = sampler.sample(targets, max(args.candidates, 10), seed=args.seed)
+        best = samples.ranked(targets)[:, :10]
+        label = f"{sampler.meta['model']} ({Path(path).name})"
+        chosen[label] = list(np.take_along_axis(samples.policies, best[..., None], axis=1))
+    chosen["QD lookup"] = [
+        policies[np.argsort(np.linalg.norm(landing - t, axis=1))[:10]] for t in targets
+    ]
     with mp.get_context("spawn").Pool(args.workers, initializer=start_emulator_worker) as pool:
         results = [
-            evaluate("GPN", list(samples), targets, pool, model),
-            evaluate("QD lookup", nearest, targets, pool, model),
+            evaluate(label, per_target, targets, pool, model)
+            for label, per_target in chosen.items()
         ]
     print(
-        f"{'method':<10} {'RMSE':>8} {'diversity':>10} {'harmonic':>9} {'fcl-free':>9} "
+        f"{'method':<22} {'RMSE':>8} {'diversity':>10} {'harmonic':>9} {'fcl-free':>9} "
         f"{'executable':>10} {'landed':>7} {'modes':>6}   (medians over 25 targets)"
     )
     for result in results:
         s = result["summary"]
         print(
-            f"{s['method']:<10} {s['rmse_m_median']:>7.3f}m {s['diversity_m_median']:>9.3f}m "
+            f"{s['method']:<22} {s['rmse_m_median']:>7.3f}m {s['diversity_m_median']:>9.3f}m "
             f"{s['harmonic_mean_median']:>9.3f} {s['collision_free_share']:>9.1%} "
             f"{s['executable_share']:>10.1%} {s['landed_share']:>7.1%} {s['modes_median']:>6.1f}"
         )
+    print(f"({args.candidates} samples per target ranked by expected landing, best 10 executed)")
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(results, handle, indent=2)

@@ -1,9 +1,10 @@
-"""GPN speed: sampling 1,000 policies (target ≤ 5 ms) and training time per epoch.
+"""Generative model speed: sampling 1,000 policies (target ≤ 5 ms) and training time per epoch.
 
-The default (paper) network on the shipped repertoire. The full schedule's time is the measured
-seconds per epoch times 1,000 epochs, printed as such (target ≤ 15 min).
+For each family (the paper's GPN, conditional flow matching) with its default network, on the
+shipped repertoire. The full schedule's time is the measured seconds per epoch times 1,000 epochs,
+printed as such (target ≤ 15 min). Sampling 64, the planner's candidate count, is printed too.
 
-    python benchmarks/gpn_speed.py [--epochs 5]
+    python benchmarks/gpn_speed.py [--epochs 5] [--model gpn flow]
 """
 
 from __future__ import annotations
@@ -17,38 +18,50 @@ import numpy as np
 
 from gpn_hil.baxter import BaxterModel
 from gpn_hil.cli import SHIPPED_REPERTOIRE
-from gpn_hil.gpn import GPNConfig, GPNSampler, GPNTrainer
+from gpn_hil.flow import FlowConfig, FlowTrainer
+from gpn_hil.generative import load_sampler
+from gpn_hil.gpn import GPNConfig, GPNTrainer
+
+FAMILIES = {"gpn": (GPNTrainer, GPNConfig()), "flow": (FlowTrainer, FlowConfig())}
+
+
+def median_ms(function, repeats: int = 50) -> float:
+    function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)) * 1e3
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--epochs", type=int, default=5)
+    parser.add_argument("--model", nargs="+", choices=sorted(FAMILIES), default=["gpn", "flow"])
     args = parser.parse_args()
     with np.load(SHIPPED_REPERTOIRE) as data:
         policies, landing = data["policies"], data["landing"]
-    trainer = GPNTrainer(policies, landing, GPNConfig(), BaxterModel())
-    start = time.perf_counter()
-    trainer.train(epochs=args.epochs, progress=False)
-    per_epoch = (time.perf_counter() - start) / args.epochs
-    with tempfile.TemporaryDirectory() as folder:
-        sampler = GPNSampler(trainer.save(Path(folder) / "gpn.pt"))
     condition = np.median(landing, axis=0)
-    sampler.sample(condition, 1000)
-    times = []
-    for _ in range(50):
+    for name in args.model:
+        trainer_type, config = FAMILIES[name]
+        trainer = trainer_type(policies, landing, config, BaxterModel())
         start = time.perf_counter()
-        sampler.sample(condition, 1000)
-        times.append(time.perf_counter() - start)
-    median = float(np.median(times)) * 1e3
-    print(
-        f"sampling 1,000 policies: median {median:.2f} ms over 50 runs; target 5 ms -> "
-        f"ratio {median / 5:.2f}x the target"
-    )
-    print(
-        f"training: {per_epoch:.2f} s per epoch ({len(policies)} episodes, batch 250, "
-        f"{len(policies) // 250} generator updates) -> 1,000 epochs ≈ "
-        f"{per_epoch * 1000 / 60:.1f} min (estimate from {args.epochs} epochs); target 15 min"
-    )
+        trainer.train(epochs=args.epochs, progress=False)
+        per_epoch = (time.perf_counter() - start) / args.epochs
+        with tempfile.TemporaryDirectory() as folder:
+            sampler = load_sampler(trainer.save(Path(folder) / "model.pt"))
+        thousand = median_ms(lambda s=sampler: s.sample(condition, 1000))
+        planner = median_ms(lambda s=sampler: s.sample(condition, 64))
+        print(
+            f"{name}: sampling 1,000 policies: median {thousand:.2f} ms over 50 runs; target 5 ms "
+            f"-> ratio {thousand / 5:.2f}x the target; 64 policies: {planner:.2f} ms"
+        )
+        print(
+            f"{name}: training {per_epoch:.2f} s per epoch ({len(policies)} episodes, batch "
+            f"{config.batch_size}) -> 1,000 epochs ≈ {per_epoch * 1000 / 60:.1f} min (estimate "
+            f"from {args.epochs} epochs); target 15 min"
+        )
 
 
 if __name__ == "__main__":

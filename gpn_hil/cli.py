@@ -139,18 +139,21 @@ def _figure1(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     from gpn_hil.baxter import BaxterModel
-    from gpn_hil.gpn import CheckpointError, GPNConfig, GPNTrainer
+    from gpn_hil.flow import FlowConfig, FlowTrainer
+    from gpn_hil.generative import CheckpointError
+    from gpn_hil.gpn import GPNConfig, GPNTrainer
 
     with np.load(args.repertoire) as data:
         policies, landing = data["policies"], data["landing"]
     landed = np.isfinite(landing).all(axis=1)
-    config = GPNConfig(
-        epochs=args.epochs,
-        seed=args.seed,
-        generator_steps=args.generator_steps,
-        batch_size=args.batch_size,
-    )
-    trainer = GPNTrainer(policies[landed], landing[landed], config, BaxterModel())
+    common = {"epochs": args.epochs, "seed": args.seed, "batch_size": args.batch_size}
+    if args.model == "gpn":
+        config = GPNConfig(**common, generator_steps=args.generator_steps)
+        trainer = GPNTrainer(policies[landed], landing[landed], config, BaxterModel())
+    else:
+        trainer = FlowTrainer(
+            policies[landed], landing[landed], FlowConfig(**common), BaxterModel()
+        )
     out = Path(args.out)
     if out.exists() and not args.restart:
         try:
@@ -164,10 +167,8 @@ def _train(args: argparse.Namespace) -> int:
         print("error: nothing trained (is --epochs above 0?)", file=sys.stderr)
         return 2
     last = trainer.history[-1]
-    print(
-        f"epoch {last['epoch']}: generator {last['g_adversarial']:.3f}, discriminator "
-        f"{last['d_loss']:.3f}, landing reconstruction {last['landing_error_m']:.3f} m"
-    )
+    losses = ", ".join(f"{k} {v:.4f}" for k, v in last.items() if k != "epoch")
+    print(f"epoch {last['epoch']}: {losses}")
     _write_record(out, args, trainer)
     print(f"wrote {out} and {out.with_suffix('.json')}")
     return 0
@@ -183,6 +184,7 @@ def _write_record(out: Path, args: argparse.Namespace, trainer) -> None:
     record = {
         "created_by": "gpn-hil " + " ".join(sys.argv[1:]),
         "seed": trainer.config.seed,
+        "model": trainer.family,
         "config": asdict(trainer.config),
         "repertoire": str(args.repertoire),
         "dataset_sha256": trainer.checksum,
@@ -291,11 +293,19 @@ def build_parser() -> argparse.ArgumentParser:
         "train",
         help="train the GPN, p(policy | landing point), on a repertoire",
         description=(
-            "Train the conditional GAN of the paper (Eq. 2) on a repertoire's policies and "
-            "landing points: Adam lr 2e-4, batch 250, 1000 epochs, 20 generator updates per "
-            "discriminator update by default. Checkpoints are written atomically every 50 "
-            "epochs; rerunning the same command resumes from the checkpoint."
+            "Train a generative policy model on a repertoire's policies and landing points. "
+            "--model gpn (default) is the paper's conditional GAN (Eq. 2): Adam lr 2e-4, batch "
+            "250, 1000 epochs, 20 generator updates per discriminator update. --model flow is "
+            "conditional flow matching over the same policies (Adam lr 1e-3, batch 250, 1000 "
+            "epochs), sampled through the same interface. Checkpoints are written atomically "
+            "every 50 epochs; rerunning the same command resumes from the checkpoint."
         ),
+    )
+    train.add_argument(
+        "--model",
+        choices=("gpn", "flow"),
+        default="gpn",
+        help="generator family: the paper's GAN (gpn) or conditional flow matching (flow)",
     )
     train.add_argument(
         "--repertoire",
@@ -309,7 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--generator-steps",
         type=int,
         default=20,
-        help="generator updates per discriminator update (20)",
+        help="gpn only: generator updates per discriminator update (20)",
     )
     train.add_argument("--seed", type=int, default=0, help="seed (0)")
     train.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")

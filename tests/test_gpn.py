@@ -1,7 +1,9 @@
-"""The GPN core: training on small real data, determinism, resumable checkpoints, sampling."""
+"""Generative policy models (the GPN and flow matching): real training on small data,
+determinism, resumable checkpoints and sampling, each through the one shared interface."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,10 +11,12 @@ import pytest
 import torch
 
 from gpn_hil.cli import SHIPPED_REPERTOIRE
-from gpn_hil.gpn import CheckpointError, GPNConfig, GPNSampler, GPNTrainer
+from gpn_hil.flow import FlowConfig, FlowSampler, FlowTrainer
+from gpn_hil.generative import CheckpointError, PolicyModelTrainer, load_sampler
+from gpn_hil.gpn import GPNConfig, GPNSampler, GPNTrainer
 from gpn_hil.policy import validate_policies
 
-SMALL = GPNConfig(
+SMALL_GPN = GPNConfig(
     noise_dim=16,
     hidden=(32, 32, 32),
     batch_size=50,
@@ -20,6 +24,11 @@ SMALL = GPNConfig(
     generator_steps=5,
     checkpoint_every=2,
 )
+SMALL_FLOW = FlowConfig(hidden=(32, 32, 32), batch_size=50, epochs=4, sample_steps=4)
+FAMILIES = {
+    "gpn": (GPNTrainer, SMALL_GPN, GPNSampler),
+    "flow": (FlowTrainer, SMALL_FLOW, FlowSampler),
+}
 
 
 @pytest.fixture(scope="module")
@@ -28,36 +37,44 @@ def data() -> tuple[np.ndarray, np.ndarray]:
         return shipped["policies"][:600], shipped["landing"][:600]
 
 
-def _weights(trainer: GPNTrainer) -> list[torch.Tensor]:
-    return [p.detach().clone() for p in trainer.generator.parameters()]
+@pytest.fixture(params=sorted(FAMILIES))
+def family(request) -> tuple[type[PolicyModelTrainer], object, type]:
+    return FAMILIES[request.param]
 
 
-def test_training_is_seeded_and_deterministic(data, model) -> None:
+def _weights(trainer: PolicyModelTrainer) -> list[torch.Tensor]:
+    return [p.detach().clone() for net in trainer.networks.values() for p in net.parameters()]
+
+
+def test_training_is_seeded_and_deterministic(data, model, family) -> None:
+    trainer_type, config, _ = family
     runs = []
     for _ in range(2):
-        trainer = GPNTrainer(*data, SMALL, model)
+        trainer = trainer_type(*data, config, model)
         history = trainer.train(progress=False)
         runs.append((_weights(trainer), history))
     for a, b in zip(runs[0][0], runs[1][0], strict=True):
         assert torch.equal(a, b)
-    assert runs[0][1] == runs[1][1]
-    assert all(np.isfinite([h["g_adversarial"], h["d_loss"]]).all() for h in runs[0][1])
+    assert runs[0][1] == runs[1][1] and len(runs[0][1]) == config.epochs
+    losses = [v for record in runs[0][1] for k, v in record.items() if k != "epoch"]
+    assert np.isfinite(losses).all()
 
 
-def test_resumed_training_equals_uninterrupted(data, model, tmp_path: Path) -> None:
-    straight = GPNTrainer(*data, SMALL, model)
+def test_resumed_training_equals_uninterrupted(data, model, family, tmp_path: Path) -> None:
+    trainer_type, config, _ = family
+    straight = trainer_type(*data, config, model)
     straight.train(progress=False)
-    first = GPNTrainer(*data, SMALL, model)
-    first.train(epochs=2, checkpoint=tmp_path / "gpn.pt", progress=False)
-    second = GPNTrainer(*data, SMALL, model)
-    second.resume(tmp_path / "gpn.pt")
+    first = trainer_type(*data, config, model)
+    first.train(epochs=2, checkpoint=tmp_path / "model.pt", progress=False)
+    second = trainer_type(*data, config, model)
+    second.resume(tmp_path / "model.pt")
     assert second.epoch == 2
     second.train(progress=False)
     for a, b in zip(_weights(straight), _weights(second), strict=True):
         assert torch.equal(a, b)
 
 
-def test_landing_reconstruction_is_learned(data, model) -> None:
+def test_gpn_learns_the_landing_reconstruction(data, model) -> None:
     config = GPNConfig(
         noise_dim=16, hidden=(64, 64, 64), batch_size=50, epochs=30, generator_steps=5
     )
@@ -65,10 +82,22 @@ def test_landing_reconstruction_is_learned(data, model) -> None:
     assert history[-1]["landing_error_m"] < 0.5 * history[0]["landing_error_m"]
 
 
-def test_samples_are_inside_limits_and_flag_extrapolation(data, model, tmp_path: Path) -> None:
-    trainer = GPNTrainer(*data, SMALL, model)
+def test_flow_learns_the_velocity_field(data, model) -> None:
+    config = FlowConfig(hidden=(64, 64, 64), batch_size=50, epochs=30)
+    history = FlowTrainer(*data, config, model).train(progress=False)
+    # Noise → data has variance 1 + var(data) per coordinate; a field that ignores its inputs
+    # cannot go below var(x₁ − x₀) ≈ 1.3 × less than at the start. Learning must beat that.
+    assert history[-1]["flow_loss"] < 0.7 * history[0]["flow_loss"]
+
+
+def test_samples_are_inside_limits_and_flag_extrapolation(
+    data, model, family, tmp_path: Path
+) -> None:
+    trainer_type, config, sampler_type = family
+    trainer = trainer_type(*data, config, model)
     trainer.train(progress=False)
-    sampler = GPNSampler(trainer.save(tmp_path / "gpn.pt"))
+    sampler = load_sampler(trainer.save(tmp_path / "model.pt"))
+    assert isinstance(sampler, sampler_type)
     inside, outside = data[1][0], np.array([8.0, 8.0])
     samples = sampler.sample(np.stack([inside, outside]), 200, seed=1)
     assert samples.policies.shape == (2, 200, 15) and samples.landing.shape == (2, 200, 2)
@@ -77,58 +106,73 @@ def test_samples_are_inside_limits_and_flag_extrapolation(data, model, tmp_path:
     order = samples.ranked(np.stack([inside, outside]))
     errors = np.linalg.norm(samples.landing[0, order[0]] - inside, axis=1)
     assert (np.diff(errors) >= 0).all()
-    again = sampler.sample(inside, 200, seed=1)
-    np.testing.assert_array_equal(again.policies[0], samples.policies[0])
+    again = sampler.sample(np.stack([inside, outside]), 200, seed=1)
+    np.testing.assert_array_equal(again.policies, samples.policies)
+    assert not np.array_equal(sampler.sample(inside, 200, seed=2).policies[0], again.policies[0])
+
+
+def test_flow_landing_is_the_forward_models_prediction(data, model, forward, tmp_path) -> None:
+    sampler = load_sampler(FlowTrainer(*data, SMALL_FLOW, model).save(tmp_path / "flow.pt"))
+    samples = sampler.sample(data[1][:3], 20, seed=0)
+    expected = forward.predict(samples.policies.reshape(-1, 15)).landing
+    np.testing.assert_allclose(samples.landing.reshape(-1, 2), expected)
 
 
 @pytest.mark.parametrize("bad", [np.array([np.nan, 0.0]), np.zeros(3), np.zeros((2, 2, 2))])
-def test_bad_conditions_are_refused(data, model, tmp_path: Path, bad) -> None:
-    trainer = GPNTrainer(*data, SMALL, model)
-    sampler = GPNSampler(trainer.save(tmp_path / "gpn.pt"))
+def test_bad_conditions_are_refused(data, model, family, tmp_path: Path, bad) -> None:
+    trainer_type, config, _ = family
+    sampler = load_sampler(trainer_type(*data, config, model).save(tmp_path / "model.pt"))
     with pytest.raises(ValueError, match="conditions"):
         sampler.sample(bad, 4)
 
 
 def test_bad_checkpoints_name_the_file_and_the_command(data, model, tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match=r"does not exist; make one with: gpn-hil train"):
-        GPNSampler(tmp_path / "missing.pt")
+        load_sampler(tmp_path / "missing.pt")
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match=r"corrupt\.pt is not a readable GPN checkpoint"):
-        GPNSampler(corrupt)
-    path = GPNTrainer(*data, SMALL, model).save(tmp_path / "small.pt")
+        load_sampler(corrupt)
+    path = GPNTrainer(*data, SMALL_GPN, model).save(tmp_path / "small.pt")
     bigger = GPNConfig(noise_dim=16, hidden=(64, 64, 64), batch_size=50, epochs=4)
     with pytest.raises(CheckpointError, match="holds a network"):
         GPNTrainer(*data, bigger, model).resume(path)
-    other = GPNTrainer(data[0][:300], data[1][:300], SMALL, model)
+    other = GPNTrainer(data[0][:300], data[1][:300], SMALL_GPN, model)
     with pytest.raises(CheckpointError, match="another dataset"):
         other.resume(path)
+    with pytest.raises(CheckpointError, match="holds a gpn model, not flow"):
+        FlowTrainer(*data, SMALL_FLOW, model).resume(path)
 
 
 def test_checkpoint_from_another_model_definition_is_refused(data, model, tmp_path: Path) -> None:
-    import json
-
-    path = GPNTrainer(*data, SMALL, model).save(tmp_path / "gpn.pt")
+    path = GPNTrainer(*data, SMALL_GPN, model).save(tmp_path / "gpn.pt")
     state = torch.load(path, weights_only=True)
     meta = json.loads(state["meta"])
     meta["model_signature"] = "0123456789abcdef"
     state["meta"] = json.dumps(meta)
     torch.save(state, path)
     with pytest.raises(CheckpointError, match="different model definition"):
-        GPNSampler(path)
+        load_sampler(path)
+    meta["model"] = "diffusion"
+    state["meta"] = json.dumps(meta)
+    torch.save(state, path)
+    with pytest.raises(CheckpointError, match="unknown model family 'diffusion'"):
+        load_sampler(path)
 
 
-def test_train_command_resumes(tmp_path: Path) -> None:
-    import json
+@pytest.mark.parametrize("model_family", ["gpn", "flow"])
+def test_train_command_resumes(tmp_path: Path, model_family: str) -> None:
     import subprocess
     import sys
 
-    out = tmp_path / "gpn.pt"
+    out = tmp_path / "model.pt"
     command = [
         sys.executable,
         "-m",
         "gpn_hil.cli",
         "train",
+        "--model",
+        model_family,
         "--out",
         str(out),
         "--batch-size",
@@ -141,10 +185,11 @@ def test_train_command_resumes(tmp_path: Path) -> None:
     )
     assert second.returncode == 0, second.stderr
     assert "resuming" in second.stdout and "at epoch 1" in second.stdout
-    assert GPNSampler(out).meta["epoch"] == 2
+    assert load_sampler(out).meta["epoch"] == 2
+    assert load_sampler(out).meta["model"] == model_family
     record = json.loads(out.with_suffix(".json").read_text())
-    assert record["epochs"] == 2 and record["seed"] == 0
-    assert record["created_by"].startswith("gpn-hil train --out")
+    assert record["epochs"] == 2 and record["seed"] == 0 and record["model"] == model_family
+    assert record["created_by"].startswith("gpn-hil train --model")
     clash = subprocess.run(
         [*command, "--epochs", "3", "--seed", "7"], capture_output=True, text=True, timeout=300
     )

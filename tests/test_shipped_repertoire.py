@@ -53,7 +53,8 @@ def test_random_shipped_episodes_land_where_recorded(shipped, emulator, model) -
 
 def test_shipped_gpn_was_trained_on_the_shipped_repertoire(shipped, model) -> None:
     from gpn_hil.files import sha256_of
-    from gpn_hil.gpn import GPNSampler, dataset_checksum
+    from gpn_hil.generative import dataset_checksum, load_sampler
+    from gpn_hil.gpn import GPNSampler
     from gpn_hil.policy import validate_policies
 
     path = SHIPPED_REPERTOIRE.with_name("gpn.pt")
@@ -63,8 +64,30 @@ def test_shipped_gpn_was_trained_on_the_shipped_repertoire(shipped, model) -> No
     assert record["config"]["generator_steps"] == 20 and record["epochs"] == 1000
     landed = np.isfinite(shipped["landing"]).all(axis=1)
     expected = dataset_checksum(shipped["policies"][landed], shipped["landing"][landed])
-    sampler = GPNSampler(path)
+    sampler = load_sampler(path)
+    assert isinstance(sampler, GPNSampler)
     assert sampler.meta["dataset_sha256"] == record["dataset_sha256"] == expected
     samples = sampler.sample(shipped["landing"][:5], 50, seed=0)
     validate_policies(samples.policies.reshape(-1, 15), model)
     assert not samples.extrapolated.any()
+
+
+def test_shipped_flow_model_was_trained_on_the_shipped_repertoire(shipped, model) -> None:
+    from gpn_hil.files import sha256_of
+    from gpn_hil.flow import FlowSampler
+    from gpn_hil.generative import dataset_checksum, load_sampler
+
+    path = SHIPPED_REPERTOIRE.with_name("flow.pt")
+    record = json.loads(path.with_suffix(".json").read_text())
+    assert record["created_by"].startswith("gpn-hil train --model flow") and record["seed"] == 0
+    assert record["checkpoint_sha256"] == sha256_of(path) and record["epochs"] == 1000
+    landed = np.isfinite(shipped["landing"]).all(axis=1)
+    expected = dataset_checksum(shipped["policies"][landed], shipped["landing"][landed])
+    sampler = load_sampler(path)
+    assert isinstance(sampler, FlowSampler)
+    assert sampler.meta["dataset_sha256"] == record["dataset_sha256"] == expected
+    targets = shipped["landing"][:5]
+    samples = sampler.sample(targets, 64, seed=0)
+    # Trained, not random: the best of 64 by the forward model is near each target.
+    best = np.take_along_axis(samples.landing, samples.ranked(targets)[:, :1, None], axis=1)
+    assert np.linalg.norm(best[:, 0] - targets, axis=1).max() < 0.15
