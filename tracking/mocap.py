@@ -1,0 +1,280 @@
+"""An emulated OptiTrack system: cameras film the ground truth, Motive-style reconstruction.
+
+For each frame (at `rate_hz`, mid-exposure timestamps) and each camera:
+
+1. the ball is projected with OpenCV at several instants across the exposure; the blob centroid
+   is their mean, so a fast ball's streak (motion blur) shifts and spreads it;
+2. the centroid gets Gaussian pixel noise, larger for a longer streak (the same light spread over
+   more pixels): σ = pixel_noise_px · √(1 + (streak / blob diameter)²);
+3. the camera does not see the ball if it is behind the camera, outside the sensor, smaller than
+   `min_blob_px`, or if the line of sight is blocked by the robot (in its pose at that instant)
+   or an obstacle (pybullet ray tests against the same URDF and boxes as the emulator).
+
+Cameras that see the ball give rays; ≥ 2 rays within the residual gate reconstruct it
+(`tracking.triangulation`). Delivery: capture + half the exposure + latency + an exponential
+jitter; with probability `bunching` a frame is held back and delivered with the next one, and
+with probability `dropout` it is lost.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from gpn_hil.baxter import BaxterModel, resolved_urdf_path
+from gpn_hil.config import RIGHT_ARM_JOINTS
+from gpn_hil.obstacles import BoxObstacle
+from tracking.cameras import Camera, ring_rig
+from tracking.frames import BALL_LABEL, BALL_MARKER_ID, FLAG_POINT_CLOUD_SOLVED, Marker, MocapFrame
+from tracking.ground_truth import GroundTruth
+from tracking.triangulation import triangulate
+
+_EXPOSURE_SAMPLES = 5
+
+
+@dataclass(frozen=True)
+class MocapSettings:
+    """How the emulated mocap system behaves (defaults: a Prime-class system at 120 Hz).
+
+    Attributes:
+        rate_hz: frame rate (OptiTrack runs 120, 240 or 360 Hz for this).
+        exposure_s: shutter time.
+        pixel_noise_px: 1-σ centroid noise of a sharp blob, px.
+        min_blob_px: a blob smaller than this many pixels across is not detected.
+        residual_gate_m: rays farther than this from the reconstruction are rejected.
+        min_rays: cameras needed to reconstruct the ball.
+        latency_s: fixed delay from the end of exposure to delivery (processing, network).
+        jitter_s: mean of an exponential extra delivery delay.
+        bunching: probability that a frame is delivered together with the next.
+        dropout: probability that a frame is lost entirely.
+        seed: seeds every random draw.
+    """
+
+    rate_hz: float = 120.0
+    exposure_s: float = 0.0005
+    pixel_noise_px: float = 0.1
+    min_blob_px: float = 4.0
+    residual_gate_m: float = 0.01
+    min_rays: int = 2
+    latency_s: float = 0.004
+    jitter_s: float = 0.0005
+    bunching: float = 0.02
+    dropout: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        checks = {
+            "rate_hz": 0 < self.rate_hz <= 1000,
+            "exposure_s": 0 < self.exposure_s < 1 / self.rate_hz,
+            "pixel_noise_px": self.pixel_noise_px >= 0,
+            "min_blob_px": self.min_blob_px >= 0,
+            "residual_gate_m": self.residual_gate_m > 0,
+            "min_rays": self.min_rays >= 2,
+            "latency_s": self.latency_s >= 0,
+            "jitter_s": self.jitter_s >= 0,
+            "bunching": 0 <= self.bunching < 1,
+            "dropout": 0 <= self.dropout < 1,
+        }
+        bad = [name for name, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(
+                f"invalid mocap settings: {', '.join(f'{b}={getattr(self, b)}' for b in bad)}"
+            )
+
+
+class OcclusionScene:
+    """The robot and obstacles in a pybullet world of their own, for line-of-sight tests.
+
+    Args:
+        model: the Baxter model (same URDF, frozen joints and base as the emulator).
+        obstacles: box obstacles in the scene.
+    """
+
+    def __init__(self, model: BaxterModel, obstacles: tuple[BoxObstacle, ...] = ()) -> None:
+        self._client = pb.connect(pb.DIRECT)
+        self.robot = pb.loadURDF(
+            str(resolved_urdf_path(model.frozen_joints())),
+            basePosition=[0, 0, model.base_height],
+            useFixedBase=True,
+            flags=pb.URDF_USE_IMPLICIT_CYLINDER,
+            physicsClientId=self._client,
+        )
+        names = {
+            pb.getJointInfo(self.robot, i, physicsClientId=self._client)[1].decode(): i
+            for i in range(pb.getNumJoints(self.robot, physicsClientId=self._client))
+        }
+        self._arm = [names[n] for n in RIGHT_ARM_JOINTS]
+        self._obstacles: list[int] = []
+        self.set_obstacles(obstacles)
+
+    def set_obstacles(self, obstacles: tuple[BoxObstacle, ...]) -> None:
+        """Replace the scene's boxes."""
+        for body in self._obstacles:
+            pb.removeBody(body, physicsClientId=self._client)
+        self._obstacles = []
+        for box in obstacles:
+            shape = pb.createCollisionShape(
+                pb.GEOM_BOX, halfExtents=list(box.half_extents), physicsClientId=self._client
+            )
+            self._obstacles.append(
+                pb.createMultiBody(
+                    0,
+                    shape,
+                    basePosition=list(box.center),
+                    baseOrientation=pb.getQuaternionFromEuler([0.0, 0.0, box.yaw]),
+                    physicsClientId=self._client,
+                )
+            )
+
+    def clear_lines(self, arm: np.ndarray, origins: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """(K,) whether each segment origin → target misses the robot (at joint angles `arm`)
+        and every obstacle."""
+        for joint, q in zip(self._arm, arm, strict=True):
+            pb.resetJointState(self.robot, joint, float(q), physicsClientId=self._client)
+        hits = pb.rayTestBatch(origins.tolist(), targets.tolist(), physicsClientId=self._client)
+        return np.array([hit[0] < 0 for hit in hits], dtype=bool)
+
+    def close(self) -> None:
+        if self._client is not None and pb.isConnected(self._client):
+            pb.disconnect(self._client)
+        self._client = None
+
+
+class EmulatedMocap:
+    """Films ground truth with a camera rig and reconstructs the ball, frame by frame.
+
+    Args:
+        model: the Baxter model (occluding robot, ball radius).
+        settings: `MocapSettings`.
+        cameras: the rig (default `ring_rig()`).
+        obstacles: boxes in the scene (they occlude).
+    """
+
+    def __init__(
+        self,
+        model: BaxterModel,
+        settings: MocapSettings | None = None,
+        cameras: tuple[Camera, ...] | None = None,
+        obstacles: tuple[BoxObstacle, ...] = (),
+    ) -> None:
+        self.settings = settings or MocapSettings()
+        self.cameras = cameras or ring_rig()
+        self.radius = model.config.ball.radius
+        self.scene = OcclusionScene(model, obstacles)
+        self._rng = np.random.default_rng(self.settings.seed)
+        self._origins = np.array([c.position for c in self.cameras], float)
+        self._next_frame = 0
+
+    def set_obstacles(self, obstacles: tuple[BoxObstacle, ...]) -> None:
+        self.scene.set_obstacles(obstacles)
+
+    def frame_times(self, truth: GroundTruth) -> np.ndarray:
+        """Mid-exposure times of the frames that fall within the ground truth's span."""
+        period = 1.0 / self.settings.rate_hz
+        first = np.ceil((truth.times[0] + self.settings.exposure_s / 2) / period)
+        last = np.floor((truth.times[-1] - self.settings.exposure_s / 2) / period)
+        return np.arange(first, last + 1) * period
+
+    def observe(self, truth: GroundTruth, times: np.ndarray) -> list[list[tuple[int, np.ndarray]]]:
+        """Per frame, the (camera index, centroid px) of every camera that sees the ball."""
+        s = self.settings
+        offsets = np.linspace(-s.exposure_s / 2, s.exposure_s / 2, _EXPOSURE_SAMPLES)
+        sub_ball, _ = truth.at((times[:, None] + offsets[None]).ravel())
+        sub_ball = sub_ball.reshape(len(times), _EXPOSURE_SAMPLES, 3)
+        middle, arm = truth.at(times)
+        seen: list[list[tuple[int, np.ndarray]]] = [[] for _ in times]
+        candidates = np.zeros((len(times), len(self.cameras)), dtype=bool)
+        centroids = np.zeros((len(times), len(self.cameras), 2))
+        for j, camera in enumerate(self.cameras):
+            depth = camera.depth(middle)
+            pixels = camera.project(sub_ball.reshape(-1, 3)).reshape(
+                len(times), _EXPOSURE_SAMPLES, 2
+            )
+            centroid = pixels.mean(axis=1)
+            streak = np.linalg.norm(pixels[:, -1] - pixels[:, 0], axis=1)
+            blob = 2 * camera.focal_px * self.radius / np.maximum(depth, 1e-6)
+            sigma = s.pixel_noise_px * np.sqrt(1 + (streak / np.maximum(blob, 1e-6)) ** 2)
+            centroid = centroid + self._rng.normal(size=centroid.shape) * sigma[:, None]
+            candidates[:, j] = (depth > 0.1) & (blob >= s.min_blob_px) & camera.in_image(centroid)
+            centroids[:, j] = centroid
+        for k in range(len(times)):
+            cams = np.flatnonzero(candidates[k])
+            if len(cams) == 0:
+                continue
+            # Stop the sight line just short of the ball's surface, so the ball does not block
+            # itself; what remains between camera and ball is robot or obstacle.
+            toward = self._origins[cams] - middle[k]
+            toward /= np.linalg.norm(toward, axis=1, keepdims=True)
+            clear = self.scene.clear_lines(
+                arm[k], self._origins[cams], middle[k] + 1.05 * self.radius * toward
+            )
+            seen[k] = [(int(j), centroids[k, j]) for j in cams[clear]]
+        return seen
+
+    def capture(self, truth: GroundTruth) -> list[MocapFrame]:
+        """The frames a mocap system would deliver while `truth` happens, in delivery order."""
+        s = self.settings
+        times = self.frame_times(truth)
+        frames = []
+        for time, sightings in zip(times, self.observe(truth, times), strict=True):
+            frame_number = self._next_frame
+            self._next_frame += 1
+            markers: tuple[Marker, ...] = ()
+            if len(sightings) >= s.min_rays:
+                origins = self._origins[[j for j, _ in sightings]]
+                directions = np.concatenate([self.cameras[j].rays(c[None]) for j, c in sightings])
+                marker = triangulate(origins, directions, s.residual_gate_m, s.min_rays)
+                if marker is not None:
+                    markers = (
+                        Marker(
+                            BALL_MARKER_ID,
+                            BALL_LABEL,
+                            marker.position,
+                            marker.residual,
+                            FLAG_POINT_CLOUD_SOLVED,
+                            marker.rays,
+                        ),
+                    )
+            delay = s.exposure_s / 2 + s.latency_s + self._rng.exponential(s.jitter_s)
+            frames.append(
+                MocapFrame(frame_number, float(time), markers, float(time + delay), truth.throw_id)
+            )
+        return self._deliver(frames)
+
+    def _deliver(self, frames: list[MocapFrame]) -> list[MocapFrame]:
+        # A frame held back goes out with the next one; a dropped one never arrives. Delivery
+        # stays in order (one UDP path), so a late frame delays those behind it.
+        s = self.settings
+        delivered: list[MocapFrame] = []
+        held: list[MocapFrame] = []
+        last = -np.inf
+        for frame in frames:
+            if self._rng.random() < s.dropout:
+                continue
+            if self._rng.random() < s.bunching:
+                held.append(frame)
+                continue
+            at = max(frame.delivery_time, last)
+            for waiting in held:
+                delivered.append(_delivered_at(waiting, at))
+            held = []
+            delivered.append(_delivered_at(frame, at))
+            last = at
+        for waiting in held:
+            delivered.append(_delivered_at(waiting, max(waiting.delivery_time, last)))
+        return delivered
+
+    def close(self) -> None:
+        self.scene.close()
+
+    def __enter__(self) -> EmulatedMocap:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _delivered_at(frame: MocapFrame, time: float) -> MocapFrame:
+    return MocapFrame(frame.frame_number, frame.capture_time, frame.markers, time, frame.throw_id)
