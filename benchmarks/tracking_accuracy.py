@@ -59,7 +59,7 @@ def _track(job: tuple[int, np.ndarray]) -> dict | None:
     if result.landed_on != "floor":
         return None
     truth = GroundTruth.from_throw(result, _worker["kinematics"], throw_id=1)
-    row = {}
+    row = {"contacts": [c.kind for c in result.contacts]}
     for name, overrides in SETTINGS.items():
         settings = MocapSettings(seed=seed, **overrides)
         with EmulatedMocap(_worker["model"], settings) as mocap:
@@ -96,12 +96,16 @@ def main() -> None:
     picks = rng.choice(len(policies), int(args.throws * 1.2) + 10, replace=False)
     jobs = [(args.seed * 100_000 + i, policies[i]) for i in picks]
     rows = []
-    with mp.get_context("spawn").Pool(args.workers, initializer=_start) as pool:
-        with tqdm(total=args.throws, desc="throws", unit="throw") as bar:
-            for row in pool.imap(_track, jobs):
-                if row is not None and len(rows) < args.throws:
-                    rows.append(row)
-                    bar.update()
+    with (
+        mp.get_context("spawn").Pool(args.workers, initializer=_start) as pool,
+        tqdm(total=args.throws, desc="throws", unit="throw") as bar,
+    ):
+        for row in pool.imap(_track, jobs):
+            if row is not None:
+                rows.append(row)
+                bar.update()
+            if len(rows) == args.throws:
+                break
     print(f"{len(rows)} throws landed on the floor in the emulator")
     for name in SETTINGS:
         landed = [r[name] for r in rows if r[name]["outcome"] == "landed"]
@@ -112,6 +116,9 @@ def main() -> None:
         for r in rows:
             if r[name]["outcome"] != "landed":
                 others[str(r[name]["outcome"])] = others.get(str(r[name]["outcome"]), 0) + 1
+        for r in rows:
+            if r[name]["outcome"] != "landed":
+                print(f"  {name}: {r[name]['outcome']} on a throw with contacts {r['contacts']}")
         print(
             f"{name:<22} landed {len(landed)}/{len(rows)} (others {others}); error median "
             f"{np.median(errors):.2f} cm, p95 {np.percentile(errors, 95):.2f} cm, max "

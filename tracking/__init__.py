@@ -1,5 +1,7 @@
 """Ball tracking: emulated OptiTrack cameras, NatNet streaming and landing estimation.
 
-Not built yet (issue 6). Until then the emulator's `ThrowResult` reports the ground-truth landing
-point directly.
+- `tracking.cameras`, `tracking.mocap`, `tracking.triangulation`: the emulated rig.
+- `tracking.landing`, `tracking.tracker`: landing events from frames, whatever their source.
+- `tracking.natnet`: NatNet 4.1 server and client.
+- `tracking.wire`: to and from the zenoh messages; `tracking.daemon`: `gpn-hil-tracker`.
 """

@@ -53,7 +53,12 @@ class GroundTruth:
 
     @classmethod
     def from_throw(
-        cls, result, kinematics: ArmKinematics, hold_s: float = 0.3, throw_id: int = 0
+        cls,
+        result,
+        kinematics: ArmKinematics,
+        hold_s: float = 0.3,
+        throw_id: int = 0,
+        start_time: float = 0.0,
     ) -> GroundTruth:
         """From an emulator `ThrowResult`: the held ball by kinematics, then its recorded flight.
 
@@ -61,6 +66,9 @@ class GroundTruth:
             result: what `BaxterEmulator.execute` returned.
             kinematics: the arm's forward kinematics (the held ball sits at the gripper offset).
             hold_s: how long the ball stays at its last position after the flight ends.
+            throw_id: the throw's number.
+            start_time: the emulator clock when the throw began, s. A throw's own times start
+                at 0; the clock a tracker sees runs on across throws, as a mocap clock does.
         """
         offset = np.asarray(kinematics.model.config.ball.offset_in_gripper, float)
         held = result.arm_times < result.ball_times[0]
@@ -93,4 +101,4 @@ class GroundTruth:
                 np.full(len(rest_times), AT_REST),
             ]
         )
-        return cls(times, ball, arm, phase, throw_id)
+        return cls(times + start_time, ball, arm, phase, throw_id)

@@ -10,7 +10,10 @@ the gate end the flight:
 - if the ball is then at the floor (within `rest_margin_m` of resting height), it landed where
   the fit crosses resting height;
 - if it is higher, something stopped it in the air: the ball was blocked (by an obstacle, or the
-  robot) at that height.
+  robot) at that height. This is confirmed over the next `confirm_s`: a blocked ball then rests
+  or falls freely (a fresh parabola); a ball still moving any other way was in the hand all
+  along (the arm's swing can look ballistic for 0.1–0.2 s), and the search for the flight goes
+  on.
 
 Every accepted point gives a forecast of the landing (`final=False`); the end of flight gives the
 final event. No landing is ever reported from fewer than `min_observations` flight points. If the
@@ -52,6 +55,8 @@ class LandingSettings:
         min_observations: the fewest flight points a landing may be estimated from.
         rest_margin_m: a flight that ends within this of resting height ended on the floor.
         min_speed: m/s; a ball slower than this at the start of a window is not flying.
+        confirm_s: how long after a flight stops in the air the ball is watched to confirm it
+            was blocked.
         timeout_s: with no final event this long after the last point, report "not observed".
     """
 
@@ -68,6 +73,7 @@ class LandingSettings:
     min_observations: int = 8
     rest_margin_m: float = 0.04
     min_speed: float = 0.5
+    confirm_s: float = 0.06
     timeout_s: float = 1.0
 
 
@@ -198,6 +204,8 @@ class LandingEstimator:
         self._fit: BallisticFit | None = None
         self._points: list[tuple[float, np.ndarray]] = []
         self._outliers: list[tuple[float, np.ndarray]] = []
+        self._blocked: LandingEvent | None = None  # a stop in the air, until confirmed
+        self._after: list[tuple[float, np.ndarray]] = []
         self._last_time: float | None = None
         self.final: LandingEvent | None = None
         self.forecast: LandingEvent | None = None
@@ -214,6 +222,8 @@ class LandingEstimator:
         if self.final is not None:
             return None
         self._last_time = time
+        if self._blocked is not None:
+            return self._confirm_blocked(time, position)
         if self._fit is None:
             return self._look_for_flight(time, position)
         predicted = self._fit.predict(time)
@@ -255,9 +265,24 @@ class LandingEstimator:
             and fit.residual_variance() <= (self.settings.max_rms * self.settings.noise_m) ** 2
         )
 
-    def _accelerates_with_gravity(self) -> bool:
-        times = np.array([t for t, _ in self._points])
-        positions = np.array([p for _, p in self._points])
+    def _confirm_blocked(self, time: float, position: np.ndarray) -> LandingEvent | None:
+        self._after.append((time, position))
+        if time - self._blocked.time < self.settings.confirm_s or len(self._after) < 4:
+            return None
+        positions = np.array([p for _, p in self._after])
+        spread = np.linalg.norm(positions - positions.mean(axis=0), axis=1).max()
+        at_rest = spread <= self.settings.start_tolerance * self.settings.noise_m
+        if at_rest or self._accelerates_with_gravity(self._after):
+            self.final, self._blocked = self._blocked, None
+            return self.final
+        # Still moving, not freely: the "flight" was the arm's swing. Look again from here.
+        self._blocked = None
+        self._forget_flight(self._after)
+        return None
+
+    def _accelerates_with_gravity(self, points: list[tuple[float, np.ndarray]]) -> bool:
+        times = np.array([t for t, _ in points])
+        positions = np.array([p for _, p in points])
         tau = times - times[0]
         design = np.column_stack([np.ones_like(tau), tau, 0.5 * tau * tau])
         coefficients, _, _, _ = np.linalg.lstsq(design, positions, rcond=None)
@@ -270,7 +295,7 @@ class LandingEstimator:
 
     def _forget_flight(self, restart_from: list[tuple[float, np.ndarray]]) -> None:
         self._fit, self._points = None, []
-        self._window, self._outliers = list(restart_from), []
+        self._window, self._outliers = list(restart_from)[-5:], []
         self.forecast = None
 
     def _landing_estimate(self, final: bool) -> LandingEvent | None:
@@ -299,7 +324,7 @@ class LandingEstimator:
         if (
             fit.n < self.settings.min_observations
             or (not on_floor and end_time - fit.t0 < self.settings.min_flight_s)
-            or not self._accelerates_with_gravity()
+            or not self._accelerates_with_gravity(self._points)
         ):
             # Too short to be a throw (a stretch of the arm's swing that looked ballistic):
             # forget it and look again from the points that broke it.
@@ -307,14 +332,15 @@ class LandingEstimator:
             return None
         if on_floor:
             self.final = self._landing_estimate(final=True)
-        else:
-            # Stopped in the air: report where the flight was when it stopped.
-            point = fit.predict(end_time)[:2]
-            sigma = fit.horizontal_sigma(end_time, self._floor_variance)
-            self.final = LandingEvent(
-                BLOCKED, point, float(end_time), height, sigma, fit.n, True, self.throw_id
-            )
-        return self.final
+            return self.final
+        # Stopped in the air: where the flight was when it stopped, once confirmed.
+        point = fit.predict(end_time)[:2]
+        sigma = fit.horizontal_sigma(end_time, self._floor_variance)
+        self._blocked = LandingEvent(
+            BLOCKED, point, float(end_time), height, sigma, fit.n, True, self.throw_id
+        )
+        self._after, self._outliers = list(self._outliers), []
+        return None
 
     def check_timeout(self, now: float) -> LandingEvent | None:
         """The "not observed" event once `timeout_s` passed since the last point, else None."""
@@ -322,6 +348,10 @@ class LandingEstimator:
             return None
         if now - self._last_time < self.settings.timeout_s:
             return None
+        if self._blocked is not None:
+            # Stopped in the air and then out of sight (behind what stopped it): blocked.
+            self.final, self._blocked = self._blocked, None
+            return self.final
         forecast = self._landing_estimate(final=True)
         self.final = LandingEvent(
             NOT_OBSERVED,

@@ -67,7 +67,7 @@ class MocapSettings:
     def __post_init__(self) -> None:
         checks = {
             "rate_hz": 0 < self.rate_hz <= 1000,
-            "exposure_s": 0 < self.exposure_s < 1 / self.rate_hz,
+            "exposure_s": 0 < self.exposure_s * max(self.rate_hz, 1e-9) < 1,
             "pixel_noise_px": self.pixel_noise_px >= 0,
             "min_blob_px": self.min_blob_px >= 0,
             "residual_gate_m": self.residual_gate_m > 0,
@@ -170,12 +170,18 @@ class EmulatedMocap:
     def set_obstacles(self, obstacles: tuple[BoxObstacle, ...]) -> None:
         self.scene.set_obstacles(obstacles)
 
-    def frame_times(self, truth: GroundTruth) -> np.ndarray:
-        """Mid-exposure times of the frames that fall within the ground truth's span."""
+    def frame_times(self, truth: GroundTruth, after: float = -np.inf) -> np.ndarray:
+        """Mid-exposure times of the frames within the ground truth's span, later than `after`.
+
+        Frames fall on multiples of the frame period on the ground truth's clock, so capturing a
+        growing ground truth piece by piece (`after` = the last frame's time) gives the same
+        frames as capturing it whole.
+        """
         period = 1.0 / self.settings.rate_hz
         first = np.ceil((truth.times[0] + self.settings.exposure_s / 2) / period)
         last = np.floor((truth.times[-1] - self.settings.exposure_s / 2) / period)
-        return np.arange(first, last + 1) * period
+        times = np.arange(first, last + 1) * period
+        return times[times > after + 1e-9]
 
     def observe(self, truth: GroundTruth, times: np.ndarray) -> list[list[tuple[int, np.ndarray]]]:
         """Per frame, the (camera index, centroid px) of every camera that sees the ball."""
@@ -213,10 +219,11 @@ class EmulatedMocap:
             seen[k] = [(int(j), centroids[k, j]) for j in cams[clear]]
         return seen
 
-    def capture(self, truth: GroundTruth) -> list[MocapFrame]:
-        """The frames a mocap system would deliver while `truth` happens, in delivery order."""
+    def capture(self, truth: GroundTruth, after: float = -np.inf) -> list[MocapFrame]:
+        """The frames a mocap system would deliver while `truth` happens (those later than
+        `after`), in delivery order."""
         s = self.settings
-        times = self.frame_times(truth)
+        times = self.frame_times(truth, after)
         frames = []
         for time, sightings in zip(times, self.observe(truth, times), strict=True):
             frame_number = self._next_frame

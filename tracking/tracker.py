@@ -56,6 +56,11 @@ class BallTracker:
             reason,
         )
 
+    @property
+    def last_frame_time(self) -> float | None:
+        """Capture time of the last accepted frame, s (None before the first)."""
+        return self._last_time
+
     def validate(self, frame: MocapFrame) -> str | None:
         """Why `frame` must be dropped, or None if it is usable."""
         if not np.isfinite(frame.capture_time):

@@ -1,0 +1,100 @@
+"""End-to-end tracker latency over zenoh: the ball touches the floor → the landing event arrives.
+
+A real `gpn-hil-tracker` subprocess listens on loopback. Ground truth of real emulator throws is
+published in real time, in 10 ms batches, each sent when its last sample has happened (as the
+emulator daemon does), so the tracker sees the throw unfold at the speed it would in the lab. The
+latency is the wall time from the true touchdown instant to the final landing event's arrival.
+It includes the frames the estimator must wait for to see that the ball stopped (two frames
+after touchdown), the emulated capture latency, and zenoh both ways.
+
+    python benchmarks/tracker_latency.py [--throws 10] [--rate 120 360]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from gpn_hil import messages
+from gpn_hil.baxter import BaxterModel
+from gpn_hil.bus import open_session
+from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.kinematics import ArmKinematics
+from gpn_hil.retiming import RetimedThrow, ThrowRetimer
+from robot_emulator.world import BaxterEmulator
+from tests.daemons import free_port, running, wait_for
+from tracking.ground_truth import GroundTruth
+from tracking.wire import ground_truth_to_msgs, landing_from_msg
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--throws", type=int, default=10)
+    parser.add_argument("--rate", type=float, nargs="+", default=[120.0, 360.0])
+    args = parser.parse_args()
+    model = BaxterModel()
+    kinematics, retimer = ArmKinematics(model), ThrowRetimer(model)
+    with np.load(SHIPPED_REPERTOIRE) as data:
+        policies = data["policies"]
+    results = []
+    with BaxterEmulator(model=model) as emulator:
+        for index in np.random.default_rng(0).permutation(len(policies)):
+            throw = retimer.retime(policies[index])
+            if isinstance(throw, RetimedThrow):
+                result = emulator.execute(throw.trajectory, throw.release_time)
+                if result.landed_on == "floor" and len(result.contacts) == 1:
+                    results.append(result)
+            if len(results) == args.throws:
+                break
+    for rate in args.rate:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        arrivals: dict[int, float] = {}
+
+        def on_landing(sample, arrivals: dict[int, float] = arrivals) -> None:
+            event = landing_from_msg(
+                messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/LandingEvent")
+            )
+            if event.final:
+                arrivals.setdefault(event.throw_id, time.monotonic())
+
+        latencies = []
+        with (
+            running("tracking.daemon", "--listen", endpoint, "--rate", str(rate)),
+            open_session(connect=[endpoint]) as session,
+        ):
+            subscriber = session.declare_subscriber(messages.LANDING_KEY, on_landing)
+            publisher = session.declare_publisher(messages.GROUND_TRUTH_KEY)
+            time.sleep(0.5)
+            clock = 0.0
+            for throw_id, result in enumerate(results, start=1):
+                truth = GroundTruth.from_throw(
+                    result, kinematics, throw_id=throw_id, start_time=clock
+                )
+                touchdown_clock = clock + result.landing_time
+                clock = truth.times[-1] + 1.0
+                start_wall = time.monotonic() - truth.times[0]
+                for msg in ground_truth_to_msgs(truth, batch_s=0.01):
+                    delay = start_wall + msg.times[-1] - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    publisher.put(messages.encode(msg))
+                wait_for(lambda t=throw_id, seen=arrivals: t in seen, timeout=5.0)
+                if throw_id in arrivals:
+                    latencies.append(arrivals[throw_id] - (start_wall + touchdown_clock))
+            subscriber.undeclare()
+        latencies_ms = np.array(latencies) * 1e3
+        print(
+            f"{rate:.0f} Hz: {len(latencies)}/{len(results)} landing events; touchdown → event "
+            f"median {np.median(latencies_ms):.1f} ms, p95 {np.percentile(latencies_ms, 95):.1f} "
+            f"ms, max {latencies_ms.max():.1f} ms"
+        )
+
+
+if __name__ == "__main__":
+    main()

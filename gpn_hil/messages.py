@@ -1,0 +1,86 @@
+"""The stack's wire messages: ROS 2 types encoded as CDR with the rosbags type store.
+
+Standard types (sensor_msgs/JointState, trajectory_msgs/JointTrajectory, geometry_msgs/...) come
+from the ROS 2 Humble store; the project's own (`gpn_hil_msgs/msg/*`) are defined as .msg text in
+`gpn_hil/msg/` and registered the same way, so ROS 2 tools can read them through
+zenoh-bridge-ros2dds once the .msg files are built into a package there.
+
+    payload = encode(message)                       # bytes (CDR, little endian)
+    message = decode(payload, "gpn_hil_msgs/msg/MocapFrame")
+
+`decode` raises `MessageError` (never anything else) for bytes that are not that type.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+from pathlib import Path
+
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+PACKAGE = "gpn_hil_msgs"
+_MSG_DIR = Path(__file__).with_name("msg")
+# Registration order: a type before the types that contain it.
+_OWN_TYPES = ("LabeledMarker", "MocapFrame", "LandingEvent", "BallGroundTruth")
+
+
+# Keys, as zenoh-bridge-ros2dds maps ROS 2 topics (/tracking/frames → tracking/frames).
+GROUND_TRUTH_KEY = "emulator/ground_truth"  # gpn_hil_msgs/msg/BallGroundTruth, emulator → tracker
+FRAMES_KEY = "tracking/frames"  # gpn_hil_msgs/msg/MocapFrame, tracker → anyone
+LANDING_KEY = "tracking/landing"  # gpn_hil_msgs/msg/LandingEvent, tracker → planner
+TRACKER_STATUS_KEY = "tracking/status"  # JSON {"version": 1, counters}, tracker → operator
+OBSTACLES_KEY = "world/obstacles"  # JSON obstacle map (gpn_hil.obstacles format), operator → all
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of the expected type."""
+
+
+@cache
+def typestore():
+    """The ROS 2 Humble type store with the project's messages registered."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    for name in _OWN_TYPES:
+        text = (_MSG_DIR / f"{name}.msg").read_text()
+        store.register(get_types_from_msg(text, f"{PACKAGE}/msg/{name}"))
+    return store
+
+
+def message_type(name: str):
+    """The class of message type `name` (e.g. 'geometry_msgs/msg/Point')."""
+    return typestore().types[name]
+
+
+def encode(message) -> bytes:
+    """CDR bytes of a message built from `message_type(...)`."""
+    return bytes(typestore().serialize_cdr(message, message.__msgtype__))
+
+
+def decode(payload: bytes, name: str):
+    """The message of type `name` in `payload`.
+
+    Raises:
+        MessageError: truncated, oversized or otherwise not a `name`.
+    """
+    try:
+        return typestore().deserialize_cdr(bytes(payload), name)
+    except Exception as exc:  # rosbags raises SerdeError, struct.error, IndexError, ...
+        raise MessageError(f"not a valid {name} ({len(payload)} bytes): {exc}") from exc
+
+
+def stamp(seconds: float):
+    """builtin_interfaces/Time for `seconds` (≥ 0)."""
+    whole = math.floor(seconds)
+    nanoseconds = min(round((seconds - whole) * 1e9), 999_999_999)
+    return message_type("builtin_interfaces/msg/Time")(sec=int(whole), nanosec=nanoseconds)
+
+
+def seconds(time) -> float:
+    """Seconds in a builtin_interfaces/Time."""
+    return time.sec + time.nanosec * 1e-9
+
+
+def header(time: float, frame_id: str = "world"):
+    """std_msgs/Header stamped `time` s."""
+    return message_type("std_msgs/msg/Header")(stamp=stamp(time), frame_id=frame_id)

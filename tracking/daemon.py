@@ -1,0 +1,293 @@
+"""The tracker daemon, `gpn-hil-tracker`: mocap frames in, landing events out, over zenoh.
+
+Sources (`--source`):
+
+- `emulator` (default): films the emulator's ground truth (key emulator/ground_truth) with the
+  emulated OptiTrack rig (`tracking.mocap`), frame by frame as the ground truth arrives;
+- `natnet`: reads a NatNet 4.1+ stream from a Motive PC (`--natnet-server HOST`).
+
+Either way the same code follows: every frame is republished on tracking/frames
+(gpn_hil_msgs/msg/MocapFrame), goes through `BallTracker`, and its landing forecasts and final
+events go out on tracking/landing (gpn_hil_msgs/msg/LandingEvent). With `--serve-natnet` the
+emulated frames are also streamed as a NatNet server (ports 1510/1511), so standard NatNet
+clients can read the emulator. Obstacles (they occlude cameras) come from `--obstacles FILE` and
+from world/obstacles. Once a second the daemon publishes its counters on tracking/status (JSON).
+
+Bad input — a payload that does not decode, ground truth with wrong lengths or NaN, invalid
+frames, malformed NatNet packets — is counted by reason, logged and dropped; the daemon keeps
+running. SIGINT/SIGTERM close the zenoh session and exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import queue
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+
+import numpy as np
+
+from gpn_hil import messages
+from gpn_hil.bus import add_endpoint_arguments, open_session
+
+logger = logging.getLogger("gpn_hil.tracker")
+
+
+class TrackerDaemon:
+    """Everything the daemon does between its inputs and the bus.
+
+    Args:
+        session: an open zenoh session.
+        args: the parsed command line.
+    """
+
+    def __init__(self, session, args: argparse.Namespace) -> None:
+        from gpn_hil.baxter import BaxterModel
+        from gpn_hil.obstacles import ObstacleMap
+        from tracking.landing import LandingSettings
+        from tracking.mocap import EmulatedMocap, MocapSettings
+        from tracking.tracker import BallTracker
+
+        self.args = args
+        self.session = session
+        self.errors: Counter[str] = Counter()
+        self.inbox: queue.Queue = queue.Queue()
+        model = BaxterModel()
+        self.tracker = BallTracker(LandingSettings(ball_radius=model.config.ball.radius))
+        self.frames_published = 0
+        self.events_published = 0
+        self.mocap = None
+        self.natnet_server = None
+        self.natnet_client = None
+        obstacles = ObstacleMap.load(args.obstacles).boxes if args.obstacles else ()
+        if args.source == "emulator":
+            settings = MocapSettings(rate_hz=args.rate, dropout=args.dropout, seed=args.seed)
+            self.mocap = EmulatedMocap(model, settings, obstacles=tuple(obstacles))
+            self._truth: dict[str, list] = {}
+            self._throw: int | None = None
+            self._last_frame_time = -np.inf
+            self._subscribers = [
+                session.declare_subscriber(
+                    messages.GROUND_TRUTH_KEY, lambda s: self.inbox.put(("truth", s))
+                ),
+                session.declare_subscriber(
+                    messages.OBSTACLES_KEY, lambda s: self.inbox.put(("obstacles", s))
+                ),
+            ]
+            if args.serve_natnet:
+                from tracking.natnet import NatNetServer
+
+                self.natnet_server = NatNetServer(
+                    command_port=args.natnet_port,
+                    data_port=args.natnet_port + 1,
+                    multicast=args.natnet_multicast,
+                )
+        else:
+            from tracking.frames import BALL_LABEL
+            from tracking.natnet import NatNetClient
+
+            self.natnet_client = NatNetClient(
+                args.natnet_server,
+                args.natnet_port,
+                multicast=args.natnet_multicast,
+                labels={args.ball_marker_id: BALL_LABEL},
+            )
+        self.frames_out = session.declare_publisher(messages.FRAMES_KEY)
+        self.landing_out = session.declare_publisher(messages.LANDING_KEY)
+        self.status_out = session.declare_publisher(messages.TRACKER_STATUS_KEY)
+        self._last_status = 0.0
+        self._last_frame_wall = time.monotonic()
+
+    def _count(self, reason: str, detail: str) -> None:
+        self.errors[reason] += 1
+        logger.warning("dropped %s: %s [%d so far]", reason, detail, self.errors[reason])
+
+    def on_truth(self, payload: bytes) -> None:
+        """A batch of ground truth: film whatever frames it completes."""
+        from tracking.ground_truth import GroundTruth
+        from tracking.wire import ground_truth_from_msg
+
+        try:
+            msg = messages.decode(payload, "gpn_hil_msgs/msg/BallGroundTruth")
+            throw_id, times, ball, arm, phases = ground_truth_from_msg(msg)
+        except messages.MessageError as exc:
+            self._count("bad ground truth", str(exc))
+            return
+        if throw_id != self._throw:
+            self._throw = throw_id
+            self._truth = {"times": [], "ball": [], "arm": [], "phase": []}
+            self._last_frame_time = -np.inf
+        elif self._truth["times"] and times[0] <= self._truth["times"][-1][-1]:
+            self._count("stale ground truth", f"throw {throw_id} batch at t = {times[0]:.4f} s")
+            return
+        for key, values in zip(
+            ("times", "ball", "arm", "phase"), (times, ball, arm, phases), strict=True
+        ):
+            self._truth[key].append(values)
+        joined = {k: np.concatenate(v) for k, v in self._truth.items()}
+        if len(joined["times"]) < 2:
+            return
+        truth = GroundTruth(
+            joined["times"], joined["ball"], joined["arm"], joined["phase"], throw_id
+        )
+        frames = self.mocap.capture(truth, after=self._last_frame_time)
+        if frames:
+            self._last_frame_time = max(f.capture_time for f in frames)
+        for frame in frames:
+            self.handle_frame(frame)
+
+    def on_obstacles(self, payload: bytes) -> None:
+        from gpn_hil.obstacles import ObstacleMap, ObstacleMapError
+
+        try:
+            obstacles = ObstacleMap.from_dict(json.loads(bytes(payload)), messages.OBSTACLES_KEY)
+        except (ValueError, ObstacleMapError) as exc:
+            self._count("bad obstacle map", str(exc))
+            return
+        self.mocap.set_obstacles(tuple(obstacles.boxes))
+        logger.info("obstacles: %d boxes", len(obstacles.boxes))
+
+    def handle_frame(self, frame) -> None:
+        """Republish a frame and publish what the tracker makes of it."""
+        from tracking.wire import frame_to_msg, landing_to_msg
+
+        if self.natnet_server is not None:
+            self.natnet_server.send(frame)
+        events = self.tracker.process(frame)
+        if frame.ball() is None or np.isfinite(frame.ball().position).all():
+            self.frames_out.put(messages.encode(frame_to_msg(frame)))
+            self.frames_published += 1
+        self._last_frame_wall = time.monotonic()
+        for event in events:
+            self.landing_out.put(messages.encode(landing_to_msg(event)))
+            self.events_published += 1
+            if event.final:
+                logger.info(
+                    "throw %d: %s at %s (±%.3f m, %d points)",
+                    event.throw_id,
+                    event.outcome,
+                    None if event.point is None else np.round(event.point, 3).tolist(),
+                    event.uncertainty_m,
+                    event.observations,
+                )
+
+    def poll(self) -> None:
+        """One turn of the loop: inputs, the silent-source timeout, the status."""
+        if self.natnet_client is not None:
+            frame = self.natnet_client.receive()
+            if frame is not None:
+                self.handle_frame(frame)
+        else:
+            try:
+                kind, sample = self.inbox.get(timeout=0.05)
+            except queue.Empty:
+                kind = None
+            if kind == "truth":
+                self.on_truth(sample.payload.to_bytes())
+            elif kind == "obstacles":
+                self.on_obstacles(sample.payload.to_bytes())
+        last_time = self.tracker.last_frame_time
+        if last_time is not None:
+            silent = time.monotonic() - self._last_frame_wall
+            event = self.tracker.check_timeout(last_time + silent)
+            if event is not None:
+                from tracking.wire import landing_to_msg
+
+                self.landing_out.put(messages.encode(landing_to_msg(event)))
+                self.events_published += 1
+                logger.info("throw %d: no landing observed", event.throw_id)
+        if time.monotonic() - self._last_status >= 1.0:
+            self._last_status = time.monotonic()
+            self.status_out.put(json.dumps(self.status()).encode())
+
+    def status(self) -> dict:
+        dropped = dict(self.errors) | {f"frame: {k}": v for k, v in self.tracker.dropped.items()}
+        for source in (self.natnet_server, self.natnet_client):
+            if source is not None:
+                dropped |= {f"natnet: {k}": v for k, v in source.errors.items()}
+        return {
+            "version": 1,
+            "source": self.args.source,
+            "frames_accepted": self.tracker.accepted,
+            "frames_published": self.frames_published,
+            "events_published": self.events_published,
+            "dropped": dropped,
+        }
+
+    def close(self) -> None:
+        for closable in (self.mocap, self.natnet_server, self.natnet_client):
+            if closable is not None:
+                closable.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gpn-hil-tracker",
+        description=(
+            "Track the thrown ball and report where it landed. Films the emulator's ground truth "
+            "with emulated OptiTrack cameras (--source emulator) or reads a Motive NatNet "
+            "stream (--source natnet), publishes mocap frames on tracking/frames and landing "
+            "events on tracking/landing."
+        ),
+    )
+    parser.add_argument("--source", choices=("emulator", "natnet"), default="emulator")
+    parser.add_argument("--rate", type=float, default=120.0, help="emulated frame rate, Hz (120)")
+    parser.add_argument(
+        "--dropout", type=float, default=0.0, help="emulated share of lost frames (0)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the emulated noise (0)")
+    parser.add_argument("--obstacles", help="obstacle map JSON (they occlude the cameras)")
+    parser.add_argument(
+        "--serve-natnet", action="store_true", help="also stream emulated frames as NatNet"
+    )
+    parser.add_argument("--natnet-server", default="127.0.0.1", help="Motive host (natnet source)")
+    parser.add_argument(
+        "--natnet-port", type=int, default=1510, help="NatNet command port (1510; data: +1)"
+    )
+    parser.add_argument("--natnet-multicast", action="store_true", help="NatNet multicast mode")
+    parser.add_argument(
+        "--ball-marker-id",
+        type=int,
+        default=1,
+        help="NatNet id of the ball's labelled marker in the Motive stream (1)",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log every event")
+    add_endpoint_arguments(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `gpn-hil-tracker`."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if not 0 <= args.dropout < 1:
+        print(f"error: --dropout must be in [0, 1), got {args.dropout}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with open_session(args.connect, args.listen) as session:
+        try:
+            daemon = TrackerDaemon(session, args)
+        except (ConnectionError, OSError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        print("gpn-hil-tracker: ready", flush=True)
+        try:
+            while not stop.is_set():
+                daemon.poll()
+        finally:
+            daemon.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
