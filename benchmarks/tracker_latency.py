@@ -21,10 +21,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gpn_hil import messages
 from gpn_hil.baxter import BaxterModel
-from gpn_hil.bus import open_session
 from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.interface import messages
+from gpn_hil.interface.bus import open_session
 from gpn_hil.kinematics import ArmKinematics
 from gpn_hil.retiming import RetimedThrow, ThrowRetimer
 from robot_emulator.world import BaxterEmulator

@@ -17,9 +17,9 @@ import time
 
 import numpy as np
 
-from gpn_hil import messages
 from gpn_hil.baxter import BaxterModel
 from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.interface import messages
 from gpn_hil.kinematics import ArmKinematics
 from gpn_hil.retiming import RetimedThrow, ThrowRetimer
 from robot_emulator.world import BaxterEmulator

@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from gpn_hil import messages
-from gpn_hil.bus import open_session
 from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.interface import messages
+from gpn_hil.interface.bus import open_session
 from gpn_hil.kinematics import ArmKinematics
 from gpn_hil.retiming import RetimedThrow, ThrowRetimer
 from tests.daemons import free_port, running, wait_for

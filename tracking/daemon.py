@@ -32,8 +32,8 @@ from collections import Counter
 
 import numpy as np
 
-from gpn_hil import messages
-from gpn_hil.bus import add_endpoint_arguments, open_session
+from gpn_hil.interface import messages
+from gpn_hil.interface.bus import add_endpoint_arguments, open_session
 
 logger = logging.getLogger("gpn_hil.tracker")
 

@@ -3,7 +3,7 @@
 The emulated cameras, a NatNet stream from Motive and the zenoh topic all carry the same content:
 a frame number, the capture (mid-exposure) timestamp, and the labelled markers with position,
 residual and NatNet's marker flags. On zenoh it is `gpn_hil_msgs/msg/MocapFrame` (CDR), see
-`gpn_hil.messages`.
+`gpn_hil.interface.messages`.
 """
 
 from __future__ import annotations

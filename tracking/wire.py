@@ -1,4 +1,4 @@
-"""Tracking data to and from its wire messages (`gpn_hil.messages`), with validation.
+"""Tracking data to and from its wire messages (`gpn_hil.interface.messages`), with validation.
 
 `*_from_msg` raise `MessageError` for content that decodes but cannot be right (wrong array
 lengths, NaN, times that do not increase), so a daemon can count and drop it like a frame that
@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from gpn_hil.messages import MessageError, header, message_type, seconds
+from gpn_hil.interface.messages import MessageError, header, message_type, seconds
 from tracking.frames import Marker, MocapFrame
 from tracking.ground_truth import GroundTruth
 from tracking.landing import BLOCKED, LANDED, NOT_OBSERVED, LandingEvent

@@ -2,7 +2,7 @@
 
 Standard types (sensor_msgs/JointState, trajectory_msgs/JointTrajectory, geometry_msgs/...) come
 from the ROS 2 Humble store; the project's own (`gpn_hil_msgs/msg/*`) are defined as .msg text in
-`gpn_hil/msg/` and registered the same way, so ROS 2 tools can read them through
+`gpn_hil/interface/msg/` and registered the same way, so ROS 2 tools can read them through
 zenoh-bridge-ros2dds once the .msg files are built into a package there.
 
     payload = encode(message)                       # bytes (CDR, little endian)
