@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +35,11 @@ from gpn_hil.robot_geometry import robot_geometry
 from gpn_hil.trajectory import JointTrajectory
 
 logger = logging.getLogger(__name__)
+
+# How long a stopped arm is simulated holding its position, s.
+STOP_HOLD_S = 0.3
+# monitor(t, q, qd, ball, held) -> keep going?
+StepMonitor = Callable[[float, list, list, tuple, bool], bool]
 
 
 @dataclass(frozen=True)
@@ -102,13 +108,15 @@ class ThrowResult:
     Attributes:
         arm_times: (K,) s. arm_positions, arm_velocities: (K, 7) measured right-arm joint states.
         ball_times: (B,) s. ball_positions: (B, 3) ball centre from release to landing.
-        release_time: s, when the gripper actually let go.
-        release_position, release_velocity: (3,) ball state at that instant.
+        release_time: s, when the gripper actually let go; None if the arm was stopped first.
+        release_position, release_velocity: (3,) ball state at that instant (None likewise).
         landing_point: (2,) ball centre (x, y) at touchdown on the floor, or at first contact with
             an obstacle; None if the ball never landed within `max_flight_s`.
         landing_time: s since start of motion, or None.
         landed_on: 'floor', 'obstacle/<name>', or 'nothing'.
         contacts: every contact that began during the throw, in time order.
+        stopped_at: s, when a monitor stopped the arm (it then held its position); None if the
+            trajectory ran to its end.
     """
 
     arm_times: np.ndarray
@@ -116,13 +124,14 @@ class ThrowResult:
     arm_velocities: np.ndarray
     ball_times: np.ndarray
     ball_positions: np.ndarray
-    release_time: float
-    release_position: np.ndarray
-    release_velocity: np.ndarray
+    release_time: float | None
+    release_position: np.ndarray | None
+    release_velocity: np.ndarray | None
     landing_point: np.ndarray | None
     landing_time: float | None
     landed_on: str
     contacts: tuple[Contact, ...] = field(default_factory=tuple)
+    stopped_at: float | None = None
 
     @property
     def self_collided(self) -> bool:
@@ -354,12 +363,23 @@ class BaxterEmulator:
                 f"trajectory starts {jump:.4f} rad away from the start pose; throws start there"
             )
 
-    def execute(self, trajectory: JointTrajectory, release_time: float) -> ThrowResult:
+    def execute(
+        self,
+        trajectory: JointTrajectory,
+        release_time: float,
+        monitor: StepMonitor | None = None,
+    ) -> ThrowResult:
         """Run one throw from the start pose.
 
         Args:
             trajectory: right-arm joint trajectory starting at the start pose at t = 0.
             release_time: s after the start at which the gripper opens.
+            monitor: called after every physics step as monitor(t, q, qd, ball, held) with the
+                arm's joint positions and velocities, the ball centre and whether the gripper
+                still holds it (tuples, for speed). Returning False stops the arm: it holds its
+                position from then on (joint targets frozen, zero velocity) and, if it has not
+                let go yet, keeps the ball. A flying ball is followed to its landing; a held one
+                for `STOP_HOLD_S`.
 
         Returns:
             `ThrowResult`.
@@ -377,6 +397,8 @@ class BaxterEmulator:
         release_step = round((release_time + jitter) / dt)
         arm_steps = int(np.ceil(trajectory.duration / dt))
         max_steps = release_step + int(self.config.max_flight_s / dt)
+        stop_step: int | None = None
+        hold_steps = round(STOP_HOLD_S / dt)
         # Commands for every control tick, interpolated from the trajectory's samples.
         ticks = np.arange(0, arm_steps + 1, control_every) * dt
         target_q, target_qd = trajectory.interpolate(ticks)
@@ -395,8 +417,10 @@ class BaxterEmulator:
         landed_on = "nothing"
         wall_start = time.perf_counter()
         held = True
-        for step in range(max_steps):
-            if step % control_every == 0:
+        step = -1
+        while step + 1 < max_steps:
+            step += 1
+            if stop_step is None and step % control_every == 0:
                 tick = min(step // control_every, len(ticks) - 1)
                 pb.setJointMotorControlArray(
                     self.robot,
@@ -424,7 +448,7 @@ class BaxterEmulator:
             arm_qd.append([s[1] for s in states])
             if held:
                 self._attach_ball()
-                if step + 1 >= release_step:
+                if step + 1 >= release_step and stop_step is None:
                     held = False
                     release_state = (t, *self._ball_state)
                     ball_t.append(t)
@@ -470,10 +494,23 @@ class BaxterEmulator:
                 lag = wall_start + t - time.perf_counter()
                 if lag > 0:
                     time.sleep(lag)
-            if landed_on != "nothing" and step + 1 >= arm_steps:
+            if (
+                stop_step is None
+                and monitor is not None
+                and not monitor(t, arm_q[-1], arm_qd[-1], self._ball_state[0], held)
+            ):
+                stop_step = step
+                self._hold(arm_q[-1], forces)
+                # Follow a flying ball to its landing; a held one only through the hold.
+                max_steps = step + hold_steps if held else max(max_steps, step + hold_steps)
+            if landed_on != "nothing" and (
+                step + 1 >= arm_steps if stop_step is None else step >= stop_step + hold_steps
+            ):
                 break
-        if release_state is None:  # trajectory ended before release; cannot happen after check
+        if release_state is None and stop_step is None:  # cannot happen after check_trajectory
             raise RuntimeError("the ball was never released")
+        if release_state is None:
+            release_state = (None, None, None)
         return ThrowResult(
             arm_times=np.array(arm_t),
             arm_positions=np.array(arm_q),
@@ -481,12 +518,26 @@ class BaxterEmulator:
             ball_times=np.array(ball_t),
             ball_positions=np.array(ball_p, dtype=float).reshape(-1, 3),
             release_time=release_state[0],
-            release_position=np.array(release_state[1]),
-            release_velocity=np.array(release_state[2]),
+            release_position=None if release_state[1] is None else np.array(release_state[1]),
+            release_velocity=None if release_state[2] is None else np.array(release_state[2]),
             landing_point=landing_point,
             landing_time=landing_time,
             landed_on=landed_on,
             contacts=tuple(contacts),
+            stopped_at=None if stop_step is None else (stop_step + 1) * dt,
+        )
+
+    def _hold(self, positions: list[float], forces: list[float]) -> None:
+        pb.setJointMotorControlArray(
+            self.robot,
+            self._arm,
+            pb.POSITION_CONTROL,
+            targetPositions=positions,
+            targetVelocities=[0.0] * 7,
+            forces=forces,
+            positionGains=[self.config.position_gain] * 7,
+            velocityGains=[self.config.velocity_gain] * 7,
+            physicsClientId=self._client,
         )
 
     def _touchdown(self, state: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, float]:

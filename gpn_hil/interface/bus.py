@@ -22,8 +22,12 @@ def session_config(
     config.insert_json5("mode", json.dumps("peer"))
     if connect or listen:
         config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("connect/endpoints", json.dumps(list(connect or [])))
-        config.insert_json5("listen/endpoints", json.dumps(list(listen or [])))
+    # Only what is given: an explicitly empty listen list leaves a peer that a router cannot
+    # route to (seen with eclipse-zenoh 1.10: puts through the router never arrive).
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     return config
 
 

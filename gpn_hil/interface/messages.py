@@ -22,10 +22,27 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 PACKAGE = "gpn_hil_msgs"
 _MSG_DIR = Path(__file__).with_name("msg")
 # Registration order: a type before the types that contain it.
-_OWN_TYPES = ("LabeledMarker", "MocapFrame", "LandingEvent", "BallGroundTruth")
+_OWN_TYPES = (
+    "LabeledMarker",
+    "MocapFrame",
+    "LandingEvent",
+    "BallGroundTruth",
+    "ThrowCommand",
+    "DriverStatus",
+    "ExecutionResult",
+)
 
 
 # Keys, as zenoh-bridge-ros2dds maps ROS 2 topics (/tracking/frames → tracking/frames).
+THROW_KEY = "robot/right_arm/throw"  # gpn_hil_msgs/msg/ThrowCommand, planner → driver
+JOINT_STATES_KEY = "robot/joint_states"  # sensor_msgs/msg/JointState, driver → all, ≥ 100 Hz
+DRIVER_STATUS_KEY = "robot/status"  # gpn_hil_msgs/msg/DriverStatus, driver → all, 10 Hz
+EXECUTION_KEY = "robot/execution"  # gpn_hil_msgs/msg/ExecutionResult, driver → planner
+ESTOP_KEY = "robot/estop"  # std_msgs/msg/Bool (true: stop now, false: clear), anyone → driver
+HEARTBEAT_KEY = "planner/heartbeat"  # std_msgs/msg/Header, planner → driver, 20 Hz in a throw
+REQUESTS_KEY = "planner/requests"  # JSON throw request, operator → planner
+ATTEMPTS_KEY = "planner/attempts"  # JSON, one per attempt as it happens, planner → operator
+RESULTS_KEY = "planner/results"  # JSON, one per request, planner → operator
 GROUND_TRUTH_KEY = "emulator/ground_truth"  # gpn_hil_msgs/msg/BallGroundTruth, emulator → tracker
 FRAMES_KEY = "tracking/frames"  # gpn_hil_msgs/msg/MocapFrame, tracker → anyone
 LANDING_KEY = "tracking/landing"  # gpn_hil_msgs/msg/LandingEvent, tracker → planner

@@ -1,0 +1,44 @@
+"""A zenoh router in a Python process: `python -m gpn_hil.interface.router`.
+
+zenohd is not installable from this machine's package registries; a session opened in router
+mode takes the same JSON5 configuration (listen endpoints, access control, authentication), so
+`gpn-hil up` and the tests run this, and a lab may run zenohd with the same file instead.
+
+    python -m gpn_hil.interface.router --listen tcp/127.0.0.1:7447 [--config deploy/zenohd.json5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+
+import zenoh
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="Run a zenoh router until Ctrl-C.")
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    parser.add_argument("--config", help="zenoh JSON5 configuration file (as zenohd -c)")
+    args = parser.parse_args(argv)
+    config = zenoh.Config.from_file(args.config) if args.config else zenoh.Config()
+    config.insert_json5("mode", json.dumps("router"))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if args.listen:
+        config.insert_json5("listen/endpoints", json.dumps(args.listen))
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with zenoh.open(config):
+        print(
+            f"gpn-hil router on {', '.join(args.listen) or 'the configured endpoints'}: ready",
+            flush=True,
+        )
+        stop.wait()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

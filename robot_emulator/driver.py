@@ -1,0 +1,152 @@
+"""The pybullet emulator as an `ArmDriver` backend, and the ground truth it alone can publish.
+
+A throw runs `BaxterEmulator.execute` with a step monitor that (1) keeps the joint state the
+server streams up to date, (2) asks the server's monitor (e-stop, watchdog) at the control rate,
+and (3) collects the ball's true position for the tracker, published in 10 ms batches on
+emulator/ground_truth. In real-time mode the simulation is paced to the wall clock, so the batches
+go out as the throw happens.
+
+After a throw the emulated arm is put back at the start pose, where the next throw begins (a real
+arm would drive there; the emulator resets, as its world is restored for every throw). The
+ground-truth clock is the wall clock at the start of the throw plus simulated time, never going
+back from one throw to the next.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from gpn_hil.baxter import BaxterModel
+from gpn_hil.interface import messages
+from gpn_hil.interface.arm import COLLISION, COMPLETED, STOPPED, ArmDriver, ExecutionReport, Monitor
+from gpn_hil.trajectory import JointTrajectory
+from robot_emulator.world import BaxterEmulator, EmulatorConfig
+
+_BATCH_S = 0.01
+_HELD, _FLYING = 0, 1
+
+
+class EmulatorDriver(ArmDriver):
+    """Baxter's right arm in the pybullet emulator.
+
+    Args:
+        model: the Baxter model.
+        realtime: pace the simulation to the wall clock (False: as fast as it runs).
+        publish_ground_truth: called with each encoded BallGroundTruth batch (None: not sent).
+    """
+
+    backend = "emulator"
+
+    def __init__(
+        self,
+        model: BaxterModel,
+        realtime: bool = True,
+        publish_ground_truth: Callable[[bytes], None] | None = None,
+    ) -> None:
+        super().__init__(model)
+        self.realtime = realtime
+        self.publish_ground_truth = publish_ground_truth
+        self.emulator: BaxterEmulator | None = None
+        self._lock = threading.Lock()
+        self._state = (time.time(), model.start_pose.copy(), np.zeros(7))
+        self._stop = threading.Event()
+        self._executing = False
+        self._clock = 0.0
+
+    def connect(self) -> None:
+        self.emulator = BaxterEmulator(EmulatorConfig(realtime=self.realtime), self.model)
+
+    def joint_state(self) -> tuple[float, np.ndarray, np.ndarray]:
+        with self._lock:
+            stamp, q, qd = self._state
+        if not self._executing:
+            stamp = time.time()  # at rest: the state holds now
+        return stamp, q, qd
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def set_obstacles(self, boxes: tuple) -> bool:
+        self.emulator.set_obstacles(list(boxes))
+        return True
+
+    def execute(
+        self, throw_id: int, trajectory: JointTrajectory, release_time: float, monitor: Monitor
+    ) -> ExecutionReport:
+        self._stop.clear()
+        start = max(time.time(), self._clock + 0.1)
+        batch: dict[str, list] = {"times": [], "ball": [], "arm": [], "phase": []}
+        ground_truth = messages.message_type("gpn_hil_msgs/msg/BallGroundTruth")
+
+        def flush() -> None:
+            if batch["times"] and self.publish_ground_truth is not None:
+                times = np.array(batch["times"])
+                msg = ground_truth(
+                    header=messages.header(float(times[0])),
+                    throw_id=throw_id,
+                    times=times,
+                    ball_positions=np.array(batch["ball"], float).ravel(),
+                    arm_positions=np.array(batch["arm"], float).ravel(),
+                    phases=np.array(batch["phase"], np.uint8),
+                )
+                self.publish_ground_truth(messages.encode(msg))
+            for values in batch.values():
+                values.clear()
+
+        def step(t: float, q: list, qd: list, ball: tuple, held: bool) -> bool:
+            stamp = start + t
+            q_array, qd_array = np.array(q), np.array(qd)
+            with self._lock:
+                self._state = (stamp, q_array, qd_array)
+            batch["times"].append(stamp)
+            batch["ball"].append(ball)
+            batch["arm"].append(q)
+            batch["phase"].append(_HELD if held else _FLYING)
+            if stamp - batch["times"][0] >= _BATCH_S - 1e-9:
+                flush()
+            return not self._stop.is_set() and monitor(t, q_array, qd_array)
+
+        self._executing = True
+        try:
+            result = self.emulator.execute(trajectory, release_time, monitor=step)
+        finally:
+            self._executing = False
+        # The ball at rest where it stopped, for the tracker to see it stop (0.3 s).
+        if batch["times"] or result.ball_times.size:
+            last = batch["times"][-1] if batch["times"] else start + result.ball_times[-1]
+            final_ball = (
+                tuple(result.ball_positions[-1]) if result.ball_times.size else batch["ball"][-1]
+            )
+            final_arm = list(result.arm_positions[-1])
+            for k in range(1, 301):
+                batch["times"].append(last + k * 1e-3)
+                batch["ball"].append(final_ball)
+                batch["arm"].append(final_arm)
+                batch["phase"].append(2)
+                if len(batch["times"]) >= 10:
+                    flush()
+                    if self.realtime:
+                        time.sleep(_BATCH_S)
+            flush()
+            self._clock = last + 0.3
+        with self._lock:
+            self._state = (time.time(), self.model.start_pose.copy(), np.zeros(7))
+        if result.stopped_at is not None:
+            return ExecutionReport(STOPPED, "stopped", result.release_time)
+        hits = [c for c in result.contacts if c.kind in ("robot-self", "robot-obstacle")]
+        if hits:
+            first = hits[0]
+            return ExecutionReport(
+                COLLISION,
+                f"{first.kind}: {first.first} touched {first.second} at {first.time:.3f} s",
+                result.release_time,
+            )
+        return ExecutionReport(COMPLETED, "", result.release_time)
+
+    def close(self) -> None:
+        if self.emulator is not None:
+            self.emulator.close()
