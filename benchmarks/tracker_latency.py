@@ -13,13 +13,9 @@ after touchdown), the emulated capture latency, and zenoh both ways.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gpn_hil.baxter import BaxterModel
 from gpn_hil.cli import SHIPPED_REPERTOIRE
@@ -27,8 +23,8 @@ from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
 from gpn_hil.kinematics import ArmKinematics
 from gpn_hil.retiming import RetimedThrow, ThrowRetimer
+from gpn_hil.stack import free_port, running, wait_for
 from robot_emulator.world import BaxterEmulator
-from tests.daemons import free_port, running, wait_for
 from tracking.ground_truth import GroundTruth
 from tracking.wire import ground_truth_to_msgs, landing_from_msg
 

@@ -201,6 +201,89 @@ def _executable(retimer, policy: np.ndarray):
     return throw.trajectory, throw.release_time
 
 
+def _attempt_line(attempt: dict) -> str:
+    error = "" if attempt.get("error_m") is None else f"{attempt['error_m'] * 100:6.1f} cm"
+    observed = attempt.get("observed")
+    where = "" if observed is None else f"landed ({observed[0]:+.2f}, {observed[1]:+.2f})"
+    return (
+        f"  attempt {attempt['number']:>2}: {attempt['outcome']:<16} {error:>9}  {where}"
+        f"  {attempt.get('reason', '')}".rstrip()
+    )
+
+
+def _throw(args: argparse.Namespace) -> int:
+    from gpn_hil.interface.bus import open_session
+    from gpn_hil.obstacles import ObstacleMap, ObstacleMapError
+    from gpn_hil.operator import Operator
+    from gpn_hil.plots import plot_attempts
+
+    known = None
+    if args.known_obstacles:
+        try:
+            known = ObstacleMap.load(args.known_obstacles)
+        except ObstacleMapError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    print(
+        f"throw at ({args.target[0]:+.2f}, {args.target[1]:+.2f}), τ = {args.tol} m, "
+        f"at most {args.max_attempts} attempts"
+    )
+    with open_session(args.connect, args.listen) as session:
+        operator = Operator(session)
+        result, attempts = operator.throw(
+            args.target,
+            args.tol,
+            args.max_attempts,
+            known,
+            adapt=not args.no_adapt,
+            on_attempt=lambda a: print(_attempt_line(a), flush=True),
+            timeout_s=args.timeout,
+        )
+        operator.close()
+    path = plot_attempts(
+        np.asarray(args.target),
+        args.tol,
+        attempts,
+        Path(args.out),
+        obstacles=tuple(known.obstacles) if known else (),
+    )
+    if result["status"] == "hit":
+        print(f"HIT on attempt {result['hit_attempt']} of {args.max_attempts}; wrote {path}")
+        return 0
+    print(f"{result['status'].upper()}: {result.get('reason', '')}; wrote {path}")
+    return 1
+
+
+def _up(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from gpn_hil.stack import DaemonError, local_stack
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        with local_stack(args.endpoint, fast=args.fast, model=args.model, echo=args.verbose):
+            print(
+                f"stack up on {args.endpoint}: router, gpn-hil-driver (emulator), "
+                "gpn-hil-tracker, gpn-hil-planner. Ctrl-C stops it."
+            )
+            print(f"try: gpn-hil throw --target 1.0 -0.8 --connect {args.endpoint}", flush=True)
+            stop.wait()
+    except DaemonError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print("stack stopped")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from gpn_hil.demo import run_demo
+
+    return run_demo(Path(args.out), fast=args.fast, model=args.model)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `gpn-hil` and its subcommands."""
     parser = argparse.ArgumentParser(
@@ -324,6 +407,63 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0, help="seed (0)")
     train.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")
     train.set_defaults(handler=_train)
+
+    from gpn_hil.interface.bus import add_endpoint_arguments
+
+    throw = sub.add_parser(
+        "throw",
+        help="ask the running planner for a throw and watch it retry until it hits",
+        description=(
+            "Send a throw request to the running stack (gpn-hil up, or daemons on several "
+            "hosts): the planner samples, filters, executes and retries with new samples until "
+            "the tracker sees the ball land within the tolerance or the attempts run out. Every "
+            "attempt is printed as it happens; a PNG of the attempts is written at the end. "
+            "Exit status 0 on a hit, 1 on a miss or error."
+        ),
+    )
+    throw.add_argument("--target", type=float, nargs=2, required=True, metavar=("X", "Y"))
+    throw.add_argument("--tol", type=float, default=0.1, help="tolerance τ, m (0.1)")
+    throw.add_argument("--max-attempts", type=int, default=10, help="attempt budget (10)")
+    throw.add_argument(
+        "--known-obstacles", help="obstacle map JSON the planner may check candidates against"
+    )
+    throw.add_argument(
+        "--no-adapt",
+        action="store_true",
+        help="do not shift the condition by the observed miss (the paper's plain resampling)",
+    )
+    throw.add_argument("--out", default="out/throw.png", help="PNG of the attempts")
+    throw.add_argument("--timeout", type=float, default=600.0, help="s to wait for the result")
+    add_endpoint_arguments(throw)
+    throw.set_defaults(handler=_throw)
+
+    up = sub.add_parser(
+        "up",
+        help="start router, arm driver (emulator), tracker and planner locally until Ctrl-C",
+        description=(
+            "Bring the whole stack up on this machine: a zenoh router on --endpoint and the "
+            "three daemons connected to it. Ctrl-C shuts every process down cleanly."
+        ),
+    )
+    up.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="router endpoint")
+    up.add_argument("--fast", action="store_true", help="emulator faster than real time")
+    up.add_argument("--model", help="generative model checkpoint for the planner")
+    up.set_defaults(handler=_up)
+
+    demo_stack = sub.add_parser(
+        "demo",
+        help="the main job: bring the stack up, throw at targets around a wall, print outcomes",
+        description=(
+            "Bring the stack up locally (emulated Baxter, emulated OptiTrack, planner with the "
+            "shipped model), place a wall, throw at a few targets (one in the open, one behind "
+            "the wall unknown to the planner, the same with the wall known), print every "
+            "attempt and the outcome, write a PNG per target, and shut the stack down."
+        ),
+    )
+    demo_stack.add_argument("--out", default="out/demo", help="folder for the PNGs")
+    demo_stack.add_argument("--fast", action="store_true", help="emulator faster than real time")
+    demo_stack.add_argument("--model", help="generative model checkpoint for the planner")
+    demo_stack.set_defaults(handler=_demo)
     return parser
 
 

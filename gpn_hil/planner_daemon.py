@@ -9,7 +9,10 @@ finishes, and one result per request on planner/results.
 Request (version 1):
 
     {"version": 1, "request_id": "any string", "target": [x, y], "tolerance": 0.1,
-     "max_attempts": 10, "obstacles": <obstacle map or null>, "adapt": true}
+     "max_attempts": 10, "obstacles": <obstacle map or null>, "adapt": true, "seed": null}
+
+"obstacles" are the obstacles the planner knows (its fcl check avoids them); "seed" makes the
+sampling repeatable.
 
 A malformed request, or one for a target outside the model's landing area, gets a result with
 "status": "error" and the reason; the daemon goes on. A driver that stops answering mid-throw
@@ -64,6 +67,7 @@ def parse_request(payload: bytes) -> dict:
         target = np.asarray(data["target"], dtype=float)
         tolerance = float(data.get("tolerance", 0.1))
         max_attempts = int(data.get("max_attempts", 10))
+        seed = None if data.get("seed") is None else int(data["seed"])
     except (KeyError, TypeError, ValueError) as exc:
         raise RequestError(f"request {request_id!r}: bad or missing field ({exc})") from exc
     if target.shape != (2,) or not np.isfinite(target).all():
@@ -75,7 +79,7 @@ def parse_request(payload: bytes) -> dict:
     boxes = ()
     if data.get("obstacles") is not None:
         try:
-            boxes = tuple(ObstacleMap.from_dict(data["obstacles"], "request").boxes)
+            boxes = tuple(ObstacleMap.from_dict(data["obstacles"], "request").obstacles)
         except (ValueError, ObstacleMapError) as exc:
             raise RequestError(f"request {request_id!r}: {exc}") from exc
     return {
@@ -85,6 +89,7 @@ def parse_request(payload: bytes) -> dict:
         "max_attempts": max_attempts,
         "obstacles": boxes,
         "adapt": bool(data.get("adapt", True)),
+        "seed": seed,
     }
 
 
@@ -257,6 +262,7 @@ class PlannerDaemon:
             request["max_attempts"],
             request["obstacles"],
             request["adapt"],
+            seed=request["seed"],
         )
 
         def report(attempt) -> None:
@@ -332,7 +338,10 @@ def main(argv: list[str] | None = None) -> int:
         daemon = PlannerDaemon(session, sampler, args.candidates)
         print(f"gpn-hil-planner ({sampler.meta['model']}): ready", flush=True)
         while not stop.is_set():
-            daemon.poll()
+            try:
+                daemon.poll()
+            except Exception:  # a bug must not take the planner down mid-session
+                logger.exception("internal error; the planner goes on")
     return 0
 
 

@@ -131,3 +131,60 @@ def plot_repertoire(
         if result.landing_point is not None:
             ax3.scatter(*result.landing_point, 0.0, color="magenta", s=12)
     return _finish(fig, ax3, "example throws: end effector, ball, landing", title, path)
+
+
+_OUTCOME_STYLE = {
+    "hit": ("tab:green", "o"),
+    "miss": ("tab:orange", "x"),
+    "ball blocked": ("tab:red", "s"),
+}
+
+
+def plot_attempts(
+    target: np.ndarray,
+    tolerance: float,
+    attempts: list[dict],
+    path: Path,
+    obstacles: tuple[BoxObstacle, ...] = (),
+    title: str = "",
+) -> Path:
+    """Save a top-view PNG of a retry-until-hit request: the target and its τ circle, each
+    attempt's predicted landing (small dot, numbered) and observed landing (by outcome), and the
+    obstacles. Baxter stands at (0, 0) facing +x.
+
+    Args:
+        target: (2,) m. tolerance: τ, m.
+        attempts: the planner's attempt records (dicts as published on planner/attempts).
+        path: PNG file to write (parent folders are created).
+        obstacles: boxes to outline.
+        title: figure title.
+    """
+    fig, ax = plt.subplots(figsize=(6.4, 6.0))
+    ax.add_patch(plt.Circle(tuple(target), tolerance, color="tab:green", alpha=0.15))
+    ax.plot(*target, marker="*", color="tab:green", markersize=14, label="target")
+    for box in obstacles:
+        corners = np.vstack([box.footprint(), box.footprint()[:1]])
+        ax.plot(corners[:, 0], corners[:, 1], color="black", linewidth=2)
+    ax.plot(0, 0, marker="^", color="black", markersize=10, label="Baxter")
+    for attempt in attempts:
+        if attempt.get("predicted") is not None:
+            ax.plot(*attempt["predicted"], ".", color="tab:gray")
+            ax.annotate(str(attempt["number"]), attempt["predicted"], fontsize=8, color="tab:gray")
+        if attempt.get("observed") is not None:
+            color, marker = _OUTCOME_STYLE.get(attempt["outcome"], ("tab:purple", "d"))
+            ax.plot(*attempt["observed"], marker=marker, color=color, linestyle="none")
+            ax.annotate(str(attempt["number"]), attempt["observed"], fontsize=9, color=color)
+    for outcome, (color, marker) in _OUTCOME_STYLE.items():
+        ax.plot([], [], marker=marker, color=color, linestyle="none", label=f"observed: {outcome}")
+    ax.plot([], [], ".", color="tab:gray", label="predicted (forward model)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title or f"target {np.round(target, 2).tolist()}, τ = {tolerance} m")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path

@@ -13,7 +13,7 @@ from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
 from gpn_hil.kinematics import ArmKinematics
 from gpn_hil.retiming import RetimedThrow, ThrowRetimer
-from tests.daemons import free_port, running, wait_for
+from gpn_hil.stack import free_port, running, wait_for
 from tracking.ground_truth import GroundTruth
 from tracking.landing import LANDED, NOT_OBSERVED
 from tracking.mocap import EmulatedMocap

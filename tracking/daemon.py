@@ -64,7 +64,7 @@ class TrackerDaemon:
         self.mocap = None
         self.natnet_server = None
         self.natnet_client = None
-        obstacles = ObstacleMap.load(args.obstacles).boxes if args.obstacles else ()
+        obstacles = ObstacleMap.load(args.obstacles).obstacles if args.obstacles else ()
         if args.source == "emulator":
             settings = MocapSettings(rate_hz=args.rate, dropout=args.dropout, seed=args.seed)
             self.mocap = EmulatedMocap(model, settings, obstacles=tuple(obstacles))
@@ -149,8 +149,8 @@ class TrackerDaemon:
         except (ValueError, ObstacleMapError) as exc:
             self._count("bad obstacle map", str(exc))
             return
-        self.mocap.set_obstacles(tuple(obstacles.boxes))
-        logger.info("obstacles: %d boxes", len(obstacles.boxes))
+        self.mocap.set_obstacles(tuple(obstacles.obstacles))
+        logger.info("obstacles: %d boxes", len(obstacles.obstacles))
 
     def handle_frame(self, frame) -> None:
         """Republish a frame and publish what the tracker makes of it."""
@@ -283,7 +283,11 @@ def main(argv: list[str] | None = None) -> int:
         print("gpn-hil-tracker: ready", flush=True)
         try:
             while not stop.is_set():
-                daemon.poll()
+                try:
+                    daemon.poll()
+                except Exception:  # a bug must not take the tracker down mid-session
+                    logger.exception("internal error; the tracker goes on")
+                    daemon.errors["internal error"] += 1
         finally:
             daemon.close()
     return 0

@@ -215,8 +215,8 @@ def throw_command(
         whole = math.floor(t)
         points.append(
             point(
-                positions=np.asarray(q, np.float64),
-                velocities=np.asarray(qd, np.float64),
+                positions=np.array(q, np.float64),  # copies: a message owns its arrays
+                velocities=np.array(qd, np.float64),
                 accelerations=np.zeros(0),
                 effort=np.zeros(0),
                 time_from_start=duration(

@@ -196,9 +196,11 @@ class DriverServer:
         except (ValueError, ObstacleMapError) as exc:
             self._refuse(f"bad obstacle map: {exc}")
             return
-        placed = self.driver.set_obstacles(tuple(obstacles.boxes))
+        placed = self.driver.set_obstacles(tuple(obstacles.obstacles))
         logger.info(
-            "obstacle map with %d boxes (%s)", len(obstacles.boxes), "placed" if placed else "noted"
+            "obstacle map with %d boxes (%s)",
+            len(obstacles.obstacles),
+            "placed" if placed else "noted",
         )
 
     def _handle_throw(self, payload: bytes) -> None:
@@ -254,7 +256,12 @@ class DriverServer:
         """Serve until `stop` is set."""
         self.publish_status()
         while not stop.is_set():
-            self.poll()
+            try:
+                self.poll()
+            except Exception:  # a bug must not take the driver down; the arm holds
+                logger.exception("internal error; holding the arm and going on")
+                self.driver.stop()
+                self._set(IDLE, "internal error (see the driver's log)")
 
     def close(self) -> None:
         self._running.clear()

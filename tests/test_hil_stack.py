@@ -1,0 +1,122 @@
+"""The whole stack as real processes on loopback zenoh: router, arm driver (emulator), tracker,
+planner. A retry-until-hit round trip around a wall, bad requests, and a driver killed
+mid-throw."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from gpn_hil.demo import WALL
+from gpn_hil.interface import messages
+from gpn_hil.interface.bus import open_session
+from gpn_hil.obstacles import ObstacleMap
+from gpn_hil.operator import Operator
+from gpn_hil.planner import BLOCKED, DRIVER_LOST, HIT
+from gpn_hil.stack import DaemonError, free_port, local_stack, running, wait_for
+
+BEHIND_THE_WALL = (1.2, -1.0)
+
+
+@pytest.fixture(scope="module")
+def stack():
+    with local_stack(fast=True) as endpoint, open_session(connect=[endpoint]) as session:
+        operator = Operator(session)
+        time.sleep(1.0)
+        operator.place_obstacles(ObstacleMap((WALL,)))
+        time.sleep(0.3)
+        yield session, operator
+        operator.close()
+
+
+def test_retry_until_hit_around_an_unknown_wall(stack) -> None:
+    _, operator = stack
+    seen = []
+    result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=0, on_attempt=seen.append)
+    assert result["status"] == "hit", (result, attempts)
+    outcomes = [a["outcome"] for a in attempts]
+    assert BLOCKED in outcomes[:-1] and outcomes[-1] == HIT, outcomes
+    assert seen == attempts  # reported as they happened, in order
+    policies = {tuple(a["policy"]) for a in attempts}
+    assert len(policies) == len(attempts)  # never the same candidate twice
+    final = attempts[-1]
+    assert final["error_m"] <= 0.1
+    assert np.linalg.norm(np.subtract(final["observed"], BEHIND_THE_WALL)) == pytest.approx(
+        final["error_m"]
+    )
+
+
+def test_a_known_wall_is_avoided_before_throwing(stack) -> None:
+    _, operator = stack
+    result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, ObstacleMap((WALL,)), seed=0)
+    assert result["status"] == "hit"
+    assert BLOCKED not in [a["outcome"] for a in attempts]
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"{not json", "not JSON"),
+        (json.dumps({"version": 7, "target": [1, 1]}).encode(), "unsupported request version"),
+        (json.dumps({"version": 1, "target": [1, "x"]}).encode(), "bad or missing field"),
+        (json.dumps({"version": 1, "target": [float("nan"), 0]}).encode(), "two finite"),
+        (json.dumps({"version": 1, "target": [1, -1], "tolerance": -1}).encode(), "tolerance"),
+        (json.dumps({"version": 1, "target": [9.0, 9.0]}).encode(), "outside the area"),
+    ],
+)
+def test_bad_requests_get_an_error_result(stack, payload: bytes, reason: str) -> None:
+    session, _ = stack
+    results = []
+    subscriber = session.declare_subscriber(
+        messages.RESULTS_KEY, lambda s: results.append(json.loads(s.payload.to_bytes()))
+    )
+    time.sleep(0.2)
+    session.put(messages.REQUESTS_KEY, payload)
+    assert wait_for(lambda: results, 10)
+    subscriber.undeclare()
+    assert results[0]["status"] == "error" and reason in results[0]["reason"], results
+
+
+def test_killing_the_driver_mid_throw_is_reported_and_a_restart_recovers() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    connect = ["--connect", endpoint]
+    with (
+        running("gpn_hil.interface.router", "--listen", endpoint),
+        running("tracking.daemon", *connect),
+        running("gpn_hil.planner_daemon", *connect),
+        open_session(connect=[endpoint]) as session,
+    ):
+        operator = Operator(session)
+        statuses = []
+        session.declare_subscriber(
+            messages.DRIVER_STATUS_KEY,
+            lambda s: statuses.append(
+                messages.decode(s.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus").state
+            ),
+        )
+        with (
+            pytest.raises(DaemonError, match="exited -9"),  # killed, on purpose
+            running("robot_emulator.daemon", *connect) as driver,  # real time: 2-3 s a throw
+        ):
+            time.sleep(1.0)
+            done = {}
+
+            def throw() -> None:
+                done["result"] = operator.throw((1.5, 0.0), 0.1, 3, seed=1, timeout_s=60)
+
+            worker = threading.Thread(target=throw)
+            worker.start()
+            assert wait_for(lambda: "executing" in statuses, 20)
+            driver.kill()
+            worker.join(timeout=30)
+        result, attempts = done["result"]
+        assert result["status"] == "miss" and attempts[-1]["outcome"] == DRIVER_LOST, attempts
+        with running("robot_emulator.daemon", *connect, "--fast"):
+            time.sleep(1.0)
+            result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=1, timeout_s=60)
+        assert result["status"] == "hit"
+        operator.close()
