@@ -281,7 +281,7 @@ def _up(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from gpn_hil.demo import run_demo
 
-    return run_demo(Path(args.out), fast=args.fast, model=args.model)
+    return run_demo(Path(args.out), fast=args.fast, model=args.model, seed=args.seed)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -463,6 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo_stack.add_argument("--out", default="out/demo", help="folder for the PNGs")
     demo_stack.add_argument("--fast", action="store_true", help="emulator faster than real time")
     demo_stack.add_argument("--model", help="generative model checkpoint for the planner")
+    demo_stack.add_argument("--seed", type=int, default=0, help="planner sampling seed (0)")
     demo_stack.set_defaults(handler=_demo)
     return parser
 

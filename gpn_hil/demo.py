@@ -29,8 +29,8 @@ TARGETS = (
 )
 
 
-def run_demo(out: Path, fast: bool = False, model: str | None = None) -> int:
-    """Run the demo; 0 if every target was hit."""
+def run_demo(out: Path, fast: bool = False, model: str | None = None, seed: int = 0) -> int:
+    """Run the demo (planner sampling seeded by `seed`); 0 if every target was hit."""
     from gpn_hil.cli import _attempt_line
     from gpn_hil.interface.bus import open_session
     from gpn_hil.operator import Operator
@@ -55,7 +55,12 @@ def run_demo(out: Path, fast: bool = False, model: str | None = None) -> int:
             for number, (name, target, known) in enumerate(TARGETS, start=1):
                 print(f"\ntarget {number}: ({target[0]:+.2f}, {target[1]:+.2f}), {name}, τ = 0.1 m")
                 result, attempts = operator.throw(
-                    target, 0.1, 10, known, on_attempt=lambda a: print(_attempt_line(a), flush=True)
+                    target,
+                    0.1,
+                    10,
+                    known,
+                    on_attempt=lambda a: print(_attempt_line(a), flush=True),
+                    seed=seed + number,
                 )
                 path = plot_attempts(
                     np.asarray(target),

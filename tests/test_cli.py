@@ -16,7 +16,20 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 def test_help_lists_the_commands() -> None:
     result = _run("--help")
     assert result.returncode == 0
-    assert "throw-demo" in result.stdout
+    for command in ("throw-demo", "collect", "figure1", "train", "throw", "up", "demo"):
+        assert command in result.stdout
+
+
+def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
+    result = _run("demo", "--fast", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert result.stdout.count("hit on attempt") == 3
+    assert "ball blocked" in result.stdout  # the wall stops the first throws at target 2
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == [
+        "target1.png",
+        "target2.png",
+        "target3.png",
+    ]
 
 
 def test_throw_demo_writes_a_png(tmp_path: Path) -> None:

@@ -29,12 +29,12 @@ def stack():
         time.sleep(1.0)
         operator.place_obstacles(ObstacleMap((WALL,)))
         time.sleep(0.3)
-        yield session, operator
+        yield session, operator, endpoint
         operator.close()
 
 
 def test_retry_until_hit_around_an_unknown_wall(stack) -> None:
-    _, operator = stack
+    _, operator, _ = stack
     seen = []
     result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=0, on_attempt=seen.append)
     assert result["status"] == "hit", (result, attempts)
@@ -51,7 +51,7 @@ def test_retry_until_hit_around_an_unknown_wall(stack) -> None:
 
 
 def test_a_known_wall_is_avoided_before_throwing(stack) -> None:
-    _, operator = stack
+    _, operator, _ = stack
     result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, ObstacleMap((WALL,)), seed=0)
     assert result["status"] == "hit"
     assert BLOCKED not in [a["outcome"] for a in attempts]
@@ -69,7 +69,7 @@ def test_a_known_wall_is_avoided_before_throwing(stack) -> None:
     ],
 )
 def test_bad_requests_get_an_error_result(stack, payload: bytes, reason: str) -> None:
-    session, _ = stack
+    session, _, _ = stack
     results = []
     subscriber = session.declare_subscriber(
         messages.RESULTS_KEY, lambda s: results.append(json.loads(s.payload.to_bytes()))
@@ -120,3 +120,33 @@ def test_killing_the_driver_mid_throw_is_reported_and_a_restart_recovers() -> No
             result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=1, timeout_s=60)
         assert result["status"] == "hit"
         operator.close()
+
+
+def test_throw_command_prints_attempts_and_writes_a_png(stack, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    _, _, endpoint = stack
+    out = tmp_path / "throw.png"
+    command = [sys.executable, "-m", "gpn_hil.cli", "throw", "--target", "1.5", "0.0"]
+    result = subprocess.run(
+        [*command, "--out", str(out), "--connect", endpoint],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "attempt  1:" in result.stdout and "HIT on attempt" in result.stdout
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_up_brings_the_stack_up_and_shuts_it_down_on_ctrl_c() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with running("gpn_hil.cli", "up", "--endpoint", endpoint, "--fast", ready="stack up") as up:
+        with open_session(connect=[endpoint]) as session:
+            operator = Operator(session)
+            time.sleep(1.0)
+            result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=2, timeout_s=60)
+            operator.close()
+        assert result["status"] == "hit"
+    assert up.returncode == 0 and "stack stopped" in up.log[-1]

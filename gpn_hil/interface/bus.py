@@ -3,23 +3,38 @@
 By default a session is a zenoh peer that finds others by multicast scouting (one machine or one
 lab network). `connect`/`listen` endpoints (e.g. tcp/192.168.1.10:7447 for a zenohd router, or
 tcp/127.0.0.1:7448 on loopback) switch scouting off, so that tests and multi-host deployments
-only talk to whom they name. Sessions must be closed explicitly (`with open_session(...)`):
-eclipse-zenoh 1.10 hangs at interpreter exit while a session is open.
+only talk to whom they name; a session that only connects is a client of what it connects to.
+Sessions must be closed explicitly (`with open_session(...)`): eclipse-zenoh 1.10 hangs at
+interpreter exit while a session is open.
+
+On a deployed lab network the router authenticates every session by user name and password
+(`deploy/zenohd.json5`); a daemon takes its credentials from the environment variables
+GPN_HIL_ZENOH_USER and GPN_HIL_ZENOH_PASSWORD (the service units set them from a file only
+root can read), or from the `user`/`password` arguments.
 """
 
 from __future__ import annotations
 
 import json
+import os
 
 import zenoh
 
 
 def session_config(
-    connect: list[str] | None = None, listen: list[str] | None = None
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    user: str | None = None,
+    password: str | None = None,
 ) -> zenoh.Config:
-    """A zenoh config: peer mode; only the given endpoints (no scouting) if any are given."""
+    """A zenoh config: a client when it only connects, else a peer; only the given endpoints
+    (no scouting) if any are given; user/password authentication when credentials are given or
+    set in the environment."""
     config = zenoh.Config()
-    config.insert_json5("mode", json.dumps("peer"))
+    # A session that only connects (to a router, or to a daemon that listens) is a client: all
+    # its traffic then goes through what it connects to, so the router's access control and
+    # authentication cannot be bypassed by peer-to-peer links.
+    config.insert_json5("mode", json.dumps("client" if connect and not listen else "peer"))
     if connect or listen:
         config.insert_json5("scouting/multicast/enabled", "false")
     # Only what is given: an explicitly empty listen list leaves a peer that a router cannot
@@ -28,14 +43,23 @@ def session_config(
         config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen:
         config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    user = user or os.environ.get("GPN_HIL_ZENOH_USER")
+    password = password or os.environ.get("GPN_HIL_ZENOH_PASSWORD")
+    if user and password:
+        config.insert_json5(
+            "transport/auth/usrpwd", json.dumps({"user": user, "password": password})
+        )
     return config
 
 
 def open_session(
-    connect: list[str] | None = None, listen: list[str] | None = None
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    user: str | None = None,
+    password: str | None = None,
 ) -> zenoh.Session:
     """An open zenoh session (a context manager; close it)."""
-    return zenoh.open(session_config(connect, listen))
+    return zenoh.open(session_config(connect, listen, user, password))
 
 
 def add_endpoint_arguments(parser) -> None:

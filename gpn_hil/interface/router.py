@@ -22,12 +22,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Run a zenoh router until Ctrl-C.")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--config", help="zenoh JSON5 configuration file (as zenohd -c)")
+    parser.add_argument(
+        "--users", help="user:password dictionary file (overrides the config's dictionary_file)"
+    )
     args = parser.parse_args(argv)
     config = zenoh.Config.from_file(args.config) if args.config else zenoh.Config()
     config.insert_json5("mode", json.dumps("router"))
     config.insert_json5("scouting/multicast/enabled", "false")
     if args.listen:
         config.insert_json5("listen/endpoints", json.dumps(args.listen))
+    if args.users:
+        config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(args.users))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
