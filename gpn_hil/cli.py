@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -284,6 +285,42 @@ def _demo(args: argparse.Namespace) -> int:
     return run_demo(Path(args.out), fast=args.fast, model=args.model, seed=args.seed)
 
 
+def _record(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from gpn_hil.interface.bus import open_session
+    from gpn_hil.recording import Recorder
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with open_session(args.connect, args.listen) as session:
+        recorder = Recorder(session, args.out)
+        print(f"recording every contract key to {args.out}; Ctrl-C stops", flush=True)
+        stop.wait(args.duration)
+        path = recorder.close()
+    total = sum(recorder.counts.values())
+    print(f"wrote {path}: {total} messages on {len(recorder.counts)} keys")
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from gpn_hil.interface.bus import open_session
+    from gpn_hil.recording import replay
+
+    if not Path(args.file).is_file():
+        print(
+            f"error: {args.file} does not exist (record one with gpn-hil record)", file=sys.stderr
+        )
+        return 2
+    with open_session(args.connect, args.listen) as session:
+        time.sleep(0.5)  # let subscribers of the replayed keys connect
+        count = replay(session, args.file, args.speed)
+    print(f"replayed {count} messages from {args.file}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `gpn-hil` and its subcommands."""
     parser = argparse.ArgumentParser(
@@ -465,6 +502,30 @@ def build_parser() -> argparse.ArgumentParser:
     demo_stack.add_argument("--model", help="generative model checkpoint for the planner")
     demo_stack.add_argument("--seed", type=int, default=0, help="planner sampling seed (0)")
     demo_stack.set_defaults(handler=_demo)
+
+    record = sub.add_parser(
+        "record",
+        help="record every contract key of a running session to MCAP",
+        description=(
+            "Record the session's traffic (joint states, throws, ground truth, mocap frames, "
+            "landing events, requests, attempts, results, ...) to an MCAP file that opens in "
+            "standard robotics viewers (ROS 2 schemas, CDR). Stops on Ctrl-C or --duration."
+        ),
+    )
+    record.add_argument("--out", default="out/session.mcap", help="MCAP file to write")
+    record.add_argument("--duration", type=float, help="stop after this many seconds")
+    add_endpoint_arguments(record)
+    record.set_defaults(handler=_record)
+
+    replay_parser = sub.add_parser(
+        "replay",
+        help="put a recorded MCAP session back on the bus at its recorded pace",
+        description="Replay an MCAP recording of gpn-hil record onto the same keys.",
+    )
+    replay_parser.add_argument("file", help="MCAP file written by gpn-hil record")
+    replay_parser.add_argument("--speed", type=float, default=1.0, help="time factor (1.0)")
+    add_endpoint_arguments(replay_parser)
+    replay_parser.set_defaults(handler=_replay)
     return parser
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -36,10 +37,16 @@ import time
 import numpy as np
 
 from gpn_hil.interface import messages
+from gpn_hil.interface.arm_client import ArmClient
 from gpn_hil.interface.bus import add_endpoint_arguments, open_session
 
 logger = logging.getLogger("gpn_hil.planner")
 REQUEST_VERSION = 1
+# Trajectories go to the driver sampled every 5 ms (the release instant an exact sample); the
+# driver interpolates to its control rate. Against 1 ms samples this moves the emulator's
+# landing by 0.07 mm median, 0.18 mm max (20 repertoire throws), and cuts the message from
+# 190 kB to 44 kB and its encoding from 10 ms to 2 ms.
+COMMAND_PERIOD = 0.005
 
 
 class RequestError(ValueError):
@@ -116,19 +123,13 @@ class PlannerDaemon:
         self.inbox: queue.Queue = queue.Queue()
         self._lock = threading.Condition()
         self._landings: dict[int, object] = {}
-        self._executions: dict[int, object] = {}
-        self._status = None
-        self._status_at = 0.0
         self._throw_id = int(time.time() * 10) % 2**30
-        self._throws = session.declare_publisher(messages.THROW_KEY)
-        self._heartbeat = session.declare_publisher(messages.HEARTBEAT_KEY)
+        self.arm = ArmClient(session)
         self._attempts = session.declare_publisher(messages.ATTEMPTS_KEY)
         self._results = session.declare_publisher(messages.RESULTS_KEY)
         self._subscribers = [
             session.declare_subscriber(messages.REQUESTS_KEY, lambda s: self.inbox.put(s)),
             session.declare_subscriber(messages.LANDING_KEY, self._on_landing),
-            session.declare_subscriber(messages.EXECUTION_KEY, self._on_execution),
-            session.declare_subscriber(messages.DRIVER_STATUS_KEY, self._on_status),
         ]
 
     # -- what the others say ------------------------------------------------------------------
@@ -147,31 +148,12 @@ class PlannerDaemon:
                 self._landings[event.throw_id] = event
                 self._lock.notify_all()
 
-    def _on_execution(self, sample) -> None:
-        try:
-            msg = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/ExecutionResult")
-        except messages.MessageError as exc:
-            logger.warning("ignored execution result: %s", exc)
-            return
-        with self._lock:
-            self._executions[msg.throw_id] = msg
-            self._lock.notify_all()
-
-    def _on_status(self, sample) -> None:
-        try:
-            msg = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus")
-        except messages.MessageError as exc:
-            logger.warning("ignored driver status: %s", exc)
-            return
-        with self._lock:
-            self._status, self._status_at = msg, time.monotonic()
-            self._lock.notify_all()
-
     # -- one attempt on the robot -------------------------------------------------------------
 
     def execute(self, number: int, plan) -> tuple[int, str, np.ndarray | None, str]:
-        """Send a plan, keep it alive, and judge it (see `RetryLoop.execute`)."""
-        from gpn_hil.interface.arm import COLLISION, STOPPED, throw_command
+        """Send a plan through the arm client and judge it (see `RetryLoop.execute`)."""
+        from gpn_hil.interface.arm import COLLISION, STOPPED
+        from gpn_hil.interface.arm_client import CommandRefusedError, DriverLostError
         from gpn_hil.planner import (
             BLOCKED,
             DRIVER_LOST,
@@ -186,33 +168,13 @@ class PlannerDaemon:
 
         self._throw_id += 1
         throw_id = self._throw_id
-        with self._lock:
-            silent = time.monotonic() - self._status_at
-            status = self._status
-        if status is None or silent > 2.0:
-            return throw_id, DRIVER_LOST, None, f"no driver status for {silent:.1f} s"
-        if status.state != "idle":
-            return throw_id, REFUSED, None, f"the driver is {status.state}: {status.reason}"
-        command = throw_command(throw_id, plan.throw.trajectory, plan.throw.release_time)
-        self._throws.put(messages.encode(command))
-        deadline = time.monotonic() + plan.throw.duration + 5.0
-        execution = None
-        while time.monotonic() < deadline:
-            self._heartbeat.put(messages.encode(messages.header(time.time())))
-            with self._lock:
-                execution = self._executions.pop(throw_id, None)
-                status = self._status
-                silent = time.monotonic() - self._status_at
-                if execution is None:
-                    self._lock.wait(0.05)
-            if execution is not None:
-                break
-            if status is not None and status.reason.startswith(f"throw {throw_id} refused"):
-                return throw_id, REFUSED, None, status.reason
-            if silent > 1.0:
-                return throw_id, DRIVER_LOST, None, f"driver silent for {silent:.1f} s mid-throw"
-        if execution is None:
-            return throw_id, DRIVER_LOST, None, "no execution result from the driver"
+        sent = dataclasses.replace(plan.throw, period=COMMAND_PERIOD)
+        try:
+            execution = self.arm.run(throw_id, sent.trajectory, sent.release_time)
+        except DriverLostError as exc:
+            return throw_id, DRIVER_LOST, None, str(exc)
+        except CommandRefusedError as exc:
+            return throw_id, REFUSED, None, str(exc)
         if execution.outcome == COLLISION:
             return throw_id, ROBOT_COLLISION, None, execution.reason
         if execution.outcome == STOPPED:

@@ -16,7 +16,8 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 def test_help_lists_the_commands() -> None:
     result = _run("--help")
     assert result.returncode == 0
-    for command in ("throw-demo", "collect", "figure1", "train", "throw", "up", "demo"):
+    commands = ("throw-demo", "collect", "figure1", "train", "throw", "up", "demo", "record")
+    for command in (*commands, "replay"):
         assert command in result.stdout
 
 

@@ -150,3 +150,41 @@ def test_up_brings_the_stack_up_and_shuts_it_down_on_ctrl_c() -> None:
             operator.close()
         assert result["status"] == "hit"
     assert up.returncode == 0 and "stack stopped" in up.log[-1]
+
+
+def test_a_session_is_recorded_to_mcap_and_replayed(stack, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    from mcap.reader import make_reader
+
+    _, operator, endpoint = stack
+    path = tmp_path / "session.mcap"
+    cli = [sys.executable, "-m", "gpn_hil.cli"]
+    record = subprocess.Popen(
+        [*cli, "record", "--out", str(path), "--duration", "6", "--connect", endpoint],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(1.5)
+    result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=3)
+    assert result["status"] == "hit"
+    out, _ = record.communicate(timeout=30)
+    assert record.returncode == 0 and "wrote" in out
+    with open(path, "rb") as handle:
+        topics = {channel.topic for _, channel, _ in make_reader(handle).iter_messages()}
+    for topic in (
+        "/robot/right_arm/throw",
+        "/robot/joint_states",
+        "/tracking/frames",
+        "/tracking/landing",
+        "/planner/results",
+    ):
+        assert topic in topics, topics
+    replayed = subprocess.run(
+        [*cli, "replay", str(path), "--speed", "50", "--connect", endpoint],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert replayed.returncode == 0 and "replayed" in replayed.stdout

@@ -50,6 +50,25 @@ TRACKER_STATUS_KEY = "tracking/status"  # JSON {"version": 1, counters}, tracker
 OBSTACLES_KEY = "world/obstacles"  # JSON obstacle map (gpn_hil.obstacles format), operator → all
 
 
+# What travels on each key: a ROS 2 type name (CDR) or "json".
+KEY_TYPES = {
+    THROW_KEY: "gpn_hil_msgs/msg/ThrowCommand",
+    JOINT_STATES_KEY: "sensor_msgs/msg/JointState",
+    DRIVER_STATUS_KEY: "gpn_hil_msgs/msg/DriverStatus",
+    EXECUTION_KEY: "gpn_hil_msgs/msg/ExecutionResult",
+    ESTOP_KEY: "std_msgs/msg/Bool",
+    HEARTBEAT_KEY: "std_msgs/msg/Header",
+    GROUND_TRUTH_KEY: "gpn_hil_msgs/msg/BallGroundTruth",
+    FRAMES_KEY: "gpn_hil_msgs/msg/MocapFrame",
+    LANDING_KEY: "gpn_hil_msgs/msg/LandingEvent",
+    TRACKER_STATUS_KEY: "json",
+    OBSTACLES_KEY: "json",
+    REQUESTS_KEY: "json",
+    ATTEMPTS_KEY: "json",
+    RESULTS_KEY: "json",
+}
+
+
 class MessageError(ValueError):
     """A payload that is not a valid message of the expected type."""
 

@@ -1,0 +1,107 @@
+"""The planner's view of an arm: `ArmClient` knows only the contract, not the backend.
+
+    client = ArmClient(session)
+    execution = client.run(throw_id, trajectory, release_time)   # ExecutionResult message
+
+`run` checks that a driver is there and idle, sends the ThrowCommand, keeps the planner's
+heartbeat going at 20 Hz (the driver's watchdog holds the arm without it), and returns the
+driver's ExecutionResult for that throw. It never waits forever: a driver that goes silent
+mid-throw raises `DriverLostError`, and a command the driver refuses raises
+`CommandRefusedError` with the driver's reason.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from gpn_hil.interface import messages
+from gpn_hil.interface.arm import throw_command
+from gpn_hil.trajectory import JointTrajectory
+
+HEARTBEAT_PERIOD = 0.05
+
+
+class DriverLostError(RuntimeError):
+    """No driver answers (before or during a throw)."""
+
+
+class CommandRefusedError(RuntimeError):
+    """The driver refused the command; the message is its reason."""
+
+
+class ArmClient:
+    """Sends throws to whichever driver serves the contract on `session`.
+
+    Args:
+        session: an open zenoh session.
+        silence_s: a driver whose status has been silent this long is lost.
+    """
+
+    def __init__(self, session, silence_s: float = 1.0) -> None:
+        self.silence_s = silence_s
+        self._lock = threading.Condition()
+        self._status = None
+        self._status_at = 0.0
+        self._executions: dict[int, object] = {}
+        self._throws = session.declare_publisher(messages.THROW_KEY)
+        self._heartbeat = session.declare_publisher(messages.HEARTBEAT_KEY)
+        self._subscribers = [
+            session.declare_subscriber(messages.DRIVER_STATUS_KEY, self._on_status),
+            session.declare_subscriber(messages.EXECUTION_KEY, self._on_execution),
+        ]
+
+    def _on_status(self, sample) -> None:
+        try:
+            msg = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus")
+        except messages.MessageError:
+            return  # not a status; the driver's next one will come
+        with self._lock:
+            self._status, self._status_at = msg, time.monotonic()
+            self._lock.notify_all()
+
+    def _on_execution(self, sample) -> None:
+        try:
+            msg = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/ExecutionResult")
+        except messages.MessageError:
+            return
+        with self._lock:
+            self._executions[msg.throw_id] = msg
+            self._lock.notify_all()
+
+    def status(self):
+        """(latest DriverStatus or None, seconds since it arrived)."""
+        with self._lock:
+            return self._status, time.monotonic() - self._status_at
+
+    def run(self, throw_id: int, trajectory: JointTrajectory, release_time: float):
+        """Execute one throw; its ExecutionResult message.
+
+        Raises:
+            DriverLostError: no status for `2 × silence_s` before, or `silence_s` during.
+            CommandRefusedError: the driver is not idle, or refused this command.
+        """
+        status, silent = self.status()
+        if status is None or silent > 2 * self.silence_s:
+            raise DriverLostError(f"no driver status for {silent:.1f} s")
+        if status.state != "idle":
+            raise CommandRefusedError(f"the driver is {status.state}: {status.reason}")
+        self._throws.put(messages.encode(throw_command(throw_id, trajectory, release_time)))
+        deadline = time.monotonic() + trajectory.duration + 5.0
+        while time.monotonic() < deadline:
+            self._heartbeat.put(messages.encode(messages.header(time.time())))
+            with self._lock:
+                self._lock.wait_for(lambda: throw_id in self._executions, HEARTBEAT_PERIOD)
+                execution = self._executions.pop(throw_id, None)
+                status, silent = self._status, time.monotonic() - self._status_at
+            if execution is not None:
+                return execution
+            if status is not None and status.reason.startswith(f"throw {throw_id} refused"):
+                raise CommandRefusedError(status.reason)
+            if silent > self.silence_s:
+                raise DriverLostError(f"driver silent for {silent:.1f} s mid-throw")
+        raise DriverLostError("no execution result from the driver")
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()

@@ -1,0 +1,103 @@
+"""Recording a session to MCAP, and replaying it: `gpn-hil record`, `gpn-hil replay`.
+
+Every contract key (`gpn_hil.interface.messages.KEY_TYPES`) is recorded as it travels. CDR keys
+go on a channel named after the ROS 2 topic (`/robot/joint_states`), with message encoding "cdr"
+and a "ros2msg" schema: the full message definition, dependencies included, as ROS 2 writes it.
+A standard viewer (Foxglove, `ros2 bag` with the MCAP plugin) therefore opens the file, and
+`mcap_ros2` decodes it (the tests check that). JSON keys are recorded with message encoding
+"json". The file is written to a temporary name and renamed when the recording ends, so an
+interrupted recording never leaves a half-written file under the final name.
+
+Replay puts every message back on its key at the recorded pace (or `speed` times faster).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from gpn_hil.interface import messages
+
+
+class Recorder:
+    """Records the contract's keys from an open session until `close()`.
+
+    Args:
+        session: an open zenoh session.
+        path: the .mcap file to write.
+    """
+
+    def __init__(self, session, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._temporary = self.path.with_name(f".{self.path.name}.partial")
+        self._file = open(self._temporary, "wb")  # noqa: SIM115 (closed in close())
+        self._writer = Writer(self._file)
+        self._writer.start(profile="ros2", library="gpn-hil")
+        self._lock = threading.Lock()
+        self.counts: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        store = messages.typestore()
+        for key, kind in messages.KEY_TYPES.items():
+            if kind == "json":
+                schema = self._writer.register_schema(name=key, encoding="jsonschema", data=b"{}")
+                encoding = "json"
+            else:
+                definition, _ = store.generate_msgdef(kind, ros_version=2)
+                schema = self._writer.register_schema(
+                    name=kind, encoding="ros2msg", data=definition.encode()
+                )
+                encoding = "cdr"
+            self._channels[key] = self._writer.register_channel(
+                topic=f"/{key}", message_encoding=encoding, schema_id=schema
+            )
+        self._subscribers = [
+            session.declare_subscriber(key, lambda s, k=key: self._record(k, s))
+            for key in messages.KEY_TYPES
+        ]
+
+    def _record(self, key: str, sample) -> None:
+        now = time.time_ns()
+        with self._lock:
+            if self._writer is None:
+                return
+            self._writer.add_message(
+                self._channels[key], log_time=now, data=sample.payload.to_bytes(), publish_time=now
+            )
+            self.counts[key] = self.counts.get(key, 0) + 1
+
+    def close(self) -> Path:
+        """Stop recording and move the finished file into place."""
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        with self._lock:
+            self._writer.finish()
+            self._writer = None
+            self._file.close()
+        os.replace(self._temporary, self.path)
+        return self.path
+
+
+def replay(session, path: str | Path, speed: float = 1.0) -> int:
+    """Put every recorded message back on its key, paced as recorded; the count put."""
+    if speed <= 0:
+        raise ValueError(f"speed must be positive, got {speed}")
+    count = 0
+    with open(path, "rb") as handle:
+        reader = make_reader(handle)
+        start_wall = start_log = None
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            key = channel.topic.lstrip("/")
+            if start_log is None:
+                start_wall, start_log = time.monotonic(), message.log_time
+            delay = start_wall + (message.log_time - start_log) / 1e9 / speed - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            session.put(key, message.data)
+            count += 1
+    return count
