@@ -19,10 +19,10 @@ import numpy as np
 
 from gpn_hil.baxter import BaxterModel
 from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.collect import clean_throws
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
 from gpn_hil.kinematics import ArmKinematics
-from gpn_hil.retiming import RetimedThrow, ThrowRetimer
 from gpn_hil.stack import free_port, running, wait_for
 from robot_emulator.world import BaxterEmulator
 from tracking.ground_truth import GroundTruth
@@ -35,19 +35,9 @@ def main() -> None:
     parser.add_argument("--rate", type=float, nargs="+", default=[120.0, 360.0])
     args = parser.parse_args()
     model = BaxterModel()
-    kinematics, retimer = ArmKinematics(model), ThrowRetimer(model)
-    with np.load(SHIPPED_REPERTOIRE) as data:
-        policies = data["policies"]
-    results = []
-    with BaxterEmulator(model=model) as emulator:
-        for index in np.random.default_rng(0).permutation(len(policies)):
-            throw = retimer.retime(policies[index])
-            if isinstance(throw, RetimedThrow):
-                result = emulator.execute(throw.trajectory, throw.release_time)
-                if result.landed_on == "floor" and len(result.contacts) == 1:
-                    results.append(result)
-            if len(results) == args.throws:
-                break
+    kinematics = ArmKinematics(model)
+    with np.load(SHIPPED_REPERTOIRE) as data, BaxterEmulator(model=model) as emulator:
+        results = [r for _, r in clean_throws(emulator, data["policies"], args.throws)]
     for rate in args.rate:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         arrivals: dict[int, float] = {}

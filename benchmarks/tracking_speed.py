@@ -19,9 +19,9 @@ import numpy as np
 
 from gpn_hil.baxter import BaxterModel
 from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.collect import clean_throws
 from gpn_hil.interface import messages
 from gpn_hil.kinematics import ArmKinematics
-from gpn_hil.retiming import RetimedThrow, ThrowRetimer
 from robot_emulator.world import BaxterEmulator
 from tracking.frames import BALL_LABEL
 from tracking.ground_truth import GroundTruth
@@ -37,19 +37,10 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=360.0)
     args = parser.parse_args()
     model = BaxterModel()
-    kinematics, retimer = ArmKinematics(model), ThrowRetimer(model)
-    with np.load(SHIPPED_REPERTOIRE) as data:
-        policies = data["policies"]
-    truths = []
-    with BaxterEmulator(model=model) as emulator:
-        for index in np.random.default_rng(0).permutation(len(policies)):
-            throw = retimer.retime(policies[index])
-            if isinstance(throw, RetimedThrow):
-                result = emulator.execute(throw.trajectory, throw.release_time)
-                if result.landed_on == "floor":
-                    truths.append(GroundTruth.from_throw(result, kinematics, throw_id=1))
-            if len(truths) == args.throws:
-                break
+    kinematics = ArmKinematics(model)
+    with np.load(SHIPPED_REPERTOIRE) as data, BaxterEmulator(model=model) as emulator:
+        throws = clean_throws(emulator, data["policies"], args.throws)
+    truths = [GroundTruth.from_throw(r, kinematics, throw_id=1) for _, r in throws]
     capture = tracker = wire = 0.0
     count = 0
     with EmulatedMocap(model, MocapSettings(rate_hz=args.rate)) as mocap:

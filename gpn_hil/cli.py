@@ -256,14 +256,10 @@ def _throw(args: argparse.Namespace) -> int:
 
 
 def _up(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
+    from gpn_hil.interface.lifecycle import stop_on_signals
     from gpn_hil.stack import DaemonError, local_stack
 
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop = stop_on_signals()
     try:
         with local_stack(args.endpoint, fast=args.fast, model=args.model, echo=args.verbose):
             print(
@@ -286,15 +282,11 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     from gpn_hil.interface.bus import open_session
+    from gpn_hil.interface.lifecycle import stop_on_signals
     from gpn_hil.recording import Recorder
 
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop = stop_on_signals()
     with open_session(args.connect, args.listen) as session:
         recorder = Recorder(session, args.out)
         print(f"recording every contract key to {args.out}; Ctrl-C stops", flush=True)

@@ -32,7 +32,7 @@ from gpn_hil.episodes import (
 from gpn_hil.files import write_json
 from gpn_hil.policy import sample_valid_policies
 from gpn_hil.qd_search import QDSearch, SearchConfig, ThrowEvaluator
-from gpn_hil.retiming import ThrowRetimer
+from gpn_hil.retiming import RetimedThrow, ThrowRetimer
 
 logger = logging.getLogger(__name__)
 
@@ -258,3 +258,24 @@ def export_repertoire(dataset: str | Path, path: str | Path) -> Path:
     record["source_dataset"] = str(dataset)
     write_json(path.with_suffix(".json"), record, sort_keys=True)
     return path
+
+
+def clean_throws(emulator, policies: np.ndarray, count: int, seed: int = 0) -> list:
+    """`count` of `policies`, in a seeded random order, that retime and, executed in `emulator`,
+    touch nothing but the floor: [(RetimedThrow, ThrowResult), ...].
+
+    Raises:
+        ValueError: fewer than `count` such throws among the policies.
+    """
+    retimer = ThrowRetimer(emulator.model)
+    chosen = []
+    for index in np.random.default_rng(seed).permutation(len(policies)):
+        throw = retimer.retime(policies[index])
+        if not isinstance(throw, RetimedThrow):
+            continue
+        result = emulator.execute(throw.trajectory, throw.release_time)
+        if result.landed_on == "floor" and len(result.contacts) == 1:
+            chosen.append((throw, result))
+            if len(chosen) == count:
+                return chosen
+    raise ValueError(f"only {len(chosen)} of {len(policies)} policies are clean throws")

@@ -29,7 +29,6 @@ import json
 import logging
 import math
 import queue
-import signal
 import sys
 import threading
 import time
@@ -39,6 +38,7 @@ import numpy as np
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm_client import ArmClient
 from gpn_hil.interface.bus import add_endpoint_arguments, open_session
+from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
 
 logger = logging.getLogger("gpn_hil.planner")
 REQUEST_VERSION = 1
@@ -284,18 +284,13 @@ def main(argv: list[str] | None = None) -> int:
     from gpn_hil.generative import CheckpointError, load_sampler
 
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    configure_logging(args.verbose)
     try:
         sampler = load_sampler(args.model)
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with open_session(args.connect, args.listen) as session:
         daemon = PlannerDaemon(session, sampler, args.candidates)
         print(f"gpn-hil-planner ({sampler.meta['model']}): ready", flush=True)

@@ -10,13 +10,11 @@ SIGTERM stop the arm, close the zenoh session and exit 0.
 from __future__ import annotations
 
 import argparse
-import logging
-import signal
 import sys
-import threading
 
 from gpn_hil.interface.arm import SafetySettings
 from gpn_hil.interface.bus import add_endpoint_arguments, open_session
+from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,13 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     from robot_emulator.driver import EmulatorDriver
 
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    configure_logging(args.verbose)
+    stop = stop_on_signals()
     settings = SafetySettings(max_start_jump=args.max_start_jump, watchdog_s=args.watchdog)
     with open_session(args.connect, args.listen) as session:
         ground_truth = session.declare_publisher(messages.GROUND_TRUTH_KEY)

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.collect import clean_throws
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
 from gpn_hil.kinematics import ArmKinematics
-from gpn_hil.retiming import RetimedThrow, ThrowRetimer
 from gpn_hil.stack import free_port, running, wait_for
 from tracking.ground_truth import GroundTruth
 from tracking.landing import LANDED, NOT_OBSERVED
@@ -23,20 +23,9 @@ TRACKER = "tracking.daemon"
 
 
 @pytest.fixture(scope="module")
-def floor_throws(model, emulator) -> list:
-    retimer = ThrowRetimer(model)
+def floor_throws(emulator) -> list:
     with np.load(SHIPPED_REPERTOIRE) as data:
-        policies = data["policies"]
-    results = []
-    for index in np.random.default_rng(11).permutation(len(policies)):
-        throw = retimer.retime(policies[index])
-        if isinstance(throw, RetimedThrow):
-            result = emulator.execute(throw.trajectory, throw.release_time)
-            if result.landed_on == "floor" and len(result.contacts) == 1:
-                results.append(result)
-        if len(results) == 2:
-            return results
-    raise AssertionError("no clean throws")
+        return [result for _, result in clean_throws(emulator, data["policies"], 2, seed=11)]
 
 
 class Listener:

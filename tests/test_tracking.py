@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.collect import clean_throws
 from gpn_hil.kinematics import ArmKinematics
 from gpn_hil.obstacles import BoxObstacle
-from gpn_hil.retiming import RetimedThrow, ThrowRetimer
+from gpn_hil.retiming import ThrowRetimer
 from tracking.cameras import ring_rig
 from tracking.frames import BALL_LABEL, Marker, MocapFrame
 from tracking.ground_truth import FLYING, HELD, GroundTruth
@@ -19,27 +20,10 @@ from tracking.tracker import BallTracker
 from tracking.triangulation import triangulate
 
 
-def _floor_throws(model, emulator, count: int, seed: int) -> list:
-    retimer = ThrowRetimer(model)
-    with np.load(SHIPPED_REPERTOIRE) as data:
-        policies = data["policies"]
-    rng = np.random.default_rng(seed)
-    results = []
-    for index in rng.permutation(len(policies)):
-        throw = retimer.retime(policies[index])
-        if not isinstance(throw, RetimedThrow):
-            continue
-        result = emulator.execute(throw.trajectory, throw.release_time)
-        if result.landed_on == "floor" and not result.contacts[:-1]:
-            results.append((throw, result))
-        if len(results) == count:
-            return results
-    raise AssertionError("not enough clean throws in the repertoire")
-
-
 @pytest.fixture(scope="module")
-def throws(model, emulator) -> list:
-    return _floor_throws(model, emulator, 6, seed=3)
+def throws(emulator) -> list:
+    with np.load(SHIPPED_REPERTOIRE) as data:
+        return clean_throws(emulator, data["policies"], 6, seed=3)
 
 
 def _final(tracker: BallTracker, frames: list[MocapFrame]):

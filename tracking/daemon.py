@@ -24,9 +24,7 @@ import argparse
 import json
 import logging
 import queue
-import signal
 import sys
-import threading
 import time
 from collections import Counter
 
@@ -34,6 +32,7 @@ import numpy as np
 
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import add_endpoint_arguments, open_session
+from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
 
 logger = logging.getLogger("gpn_hil.tracker")
 
@@ -264,16 +263,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `gpn-hil-tracker`."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    configure_logging(args.verbose)
     if not 0 <= args.dropout < 1:
         print(f"error: --dropout must be in [0, 1), got {args.dropout}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with open_session(args.connect, args.listen) as session:
         try:
             daemon = TrackerDaemon(session, args)

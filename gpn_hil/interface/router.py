@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
-import threading
 
 import zenoh
+
+from gpn_hil.interface.lifecycle import stop_on_signals
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,9 +33,7 @@ def main(argv: list[str] | None = None) -> int:
         config.insert_json5("listen/endpoints", json.dumps(args.listen))
     if args.users:
         config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(args.users))
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with zenoh.open(config):
         print(
             f"gpn-hil router on {', '.join(args.listen) or 'the configured endpoints'}: ready",
