@@ -26,8 +26,9 @@ from gpn_hil.interface.arm import COLLISION, COMPLETED, STOPPED, ArmDriver, Exec
 from gpn_hil.trajectory import JointTrajectory
 from robot_emulator.world import BaxterEmulator, EmulatorConfig
 
-_BATCH_S = 0.01
-_HELD, _FLYING = 0, 1
+_BATCH_S = 0.01  # ground truth goes out in batches of this many seconds
+_SAMPLE_S = 0.001  # the physics step
+_REST_S = 0.3  # how long the ball is shown at rest after the throw
 
 
 class EmulatorDriver(ArmDriver):
@@ -97,15 +98,18 @@ class EmulatorDriver(ArmDriver):
             for values in batch.values():
                 values.clear()
 
+        latest: dict = {}
+
         def step(t: float, q: list, qd: list, ball: tuple, held: bool) -> bool:
             stamp = start + t
+            latest.update(stamp=stamp, ball=ball, q=q)
             q_array, qd_array = np.array(q), np.array(qd)
             with self._lock:
                 self._state = (stamp, q_array, qd_array)
             batch["times"].append(stamp)
             batch["ball"].append(ball)
             batch["arm"].append(q)
-            batch["phase"].append(_HELD if held else _FLYING)
+            batch["phase"].append(messages.BALL_HELD if held else messages.BALL_FLYING)
             if stamp - batch["times"][0] >= _BATCH_S - 1e-9:
                 flush()
             return not self._stop.is_set() and monitor(t, q_array, qd_array)
@@ -115,24 +119,19 @@ class EmulatorDriver(ArmDriver):
             result = self.emulator.execute(trajectory, release_time, monitor=step)
         finally:
             self._executing = False
-        # The ball at rest where it stopped, for the tracker to see it stop (0.3 s).
-        if batch["times"] or result.ball_times.size:
-            last = batch["times"][-1] if batch["times"] else start + result.ball_times[-1]
-            final_ball = (
-                tuple(result.ball_positions[-1]) if result.ball_times.size else batch["ball"][-1]
-            )
-            final_arm = list(result.arm_positions[-1])
-            for k in range(1, 301):
-                batch["times"].append(last + k * 1e-3)
-                batch["ball"].append(final_ball)
-                batch["arm"].append(final_arm)
-                batch["phase"].append(2)
-                if len(batch["times"]) >= 10:
+        # Then the ball at rest where it stopped, so the tracker sees it stop.
+        if latest:
+            for k in range(1, round(_REST_S / _SAMPLE_S) + 1):
+                batch["times"].append(latest["stamp"] + k * _SAMPLE_S)
+                batch["ball"].append(latest["ball"])
+                batch["arm"].append(latest["q"])
+                batch["phase"].append(messages.BALL_AT_REST)
+                if batch["times"][-1] - batch["times"][0] >= _BATCH_S - 1e-9:
                     flush()
                     if self.realtime:
                         time.sleep(_BATCH_S)
             flush()
-            self._clock = last + 0.3
+            self._clock = latest["stamp"] + _REST_S
         with self._lock:
             self._state = (time.time(), self.model.start_pose.copy(), np.zeros(7))
         if result.stopped_at is not None:

@@ -12,9 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gpn_hil.interface.messages import BALL_AT_REST, BALL_FLYING, BALL_HELD
 from gpn_hil.kinematics import ArmKinematics
 
-HELD, FLYING, AT_REST = 0, 1, 2
+# The phases of the wire message, so an emulator's ground truth and this one agree.
+HELD, FLYING, AT_REST = BALL_HELD, BALL_FLYING, BALL_AT_REST
 
 
 @dataclass(frozen=True)

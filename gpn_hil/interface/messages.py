@@ -50,6 +50,9 @@ TRACKER_STATUS_KEY = "tracking/status"  # JSON {"version": 1, counters}, tracker
 OBSTACLES_KEY = "world/obstacles"  # JSON obstacle map (gpn_hil.obstacles format), operator → all
 
 
+# BallGroundTruth phases (gpn_hil/interface/msg/BallGroundTruth.msg).
+BALL_HELD, BALL_FLYING, BALL_AT_REST = 0, 1, 2
+
 # What travels on each key: a ROS 2 type name (CDR) or "json".
 KEY_TYPES = {
     THROW_KEY: "gpn_hil_msgs/msg/ThrowCommand",
