@@ -22,11 +22,12 @@ from gpn_hil.cli import SHIPPED_REPERTOIRE
 from gpn_hil.collect import clean_throws
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
+from gpn_hil.interface.landing import landing_from_msg
 from gpn_hil.kinematics import ArmKinematics
 from gpn_hil.stack import free_port, running, wait_for
 from robot_emulator.world import BaxterEmulator
 from tracking.ground_truth import GroundTruth
-from tracking.wire import ground_truth_to_msgs, landing_from_msg
+from tracking.wire import ground_truth_to_msgs
 
 
 def main() -> None:

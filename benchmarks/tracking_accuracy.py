@@ -45,9 +45,9 @@ def _start() -> None:
 
 
 def _track(job: tuple[int, np.ndarray]) -> dict | None:
+    from gpn_hil.interface.landing import LANDED
     from gpn_hil.retiming import RetimedThrow
     from tracking.ground_truth import GroundTruth
-    from tracking.landing import LANDED
     from tracking.mocap import EmulatedMocap, MocapSettings
     from tracking.tracker import BallTracker
 

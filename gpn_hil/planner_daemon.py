@@ -135,7 +135,7 @@ class PlannerDaemon:
     # -- what the others say ------------------------------------------------------------------
 
     def _on_landing(self, sample) -> None:
-        from tracking.wire import landing_from_msg
+        from gpn_hil.interface.landing import landing_from_msg
 
         try:
             msg = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/LandingEvent")
@@ -154,6 +154,8 @@ class PlannerDaemon:
         """Send a plan through the arm client and judge it (see `RetryLoop.execute`)."""
         from gpn_hil.interface.arm import COLLISION, STOPPED
         from gpn_hil.interface.arm_client import CommandRefusedError, DriverLostError
+        from gpn_hil.interface.landing import BLOCKED as EVENT_BLOCKED
+        from gpn_hil.interface.landing import LANDED
         from gpn_hil.planner import (
             BLOCKED,
             DRIVER_LOST,
@@ -163,8 +165,6 @@ class PlannerDaemon:
             ROBOT_COLLISION,
         )
         from gpn_hil.planner import STOPPED as ATTEMPT_STOPPED
-        from tracking.landing import BLOCKED as EVENT_BLOCKED
-        from tracking.landing import LANDED
 
         self._throw_id += 1
         throw_id = self._throw_id

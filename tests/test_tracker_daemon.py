@@ -12,12 +12,12 @@ from gpn_hil.cli import SHIPPED_REPERTOIRE
 from gpn_hil.collect import clean_throws
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
+from gpn_hil.interface.landing import LANDED, NOT_OBSERVED, landing_from_msg
 from gpn_hil.kinematics import ArmKinematics
 from gpn_hil.stack import free_port, running, wait_for
 from tracking.ground_truth import GroundTruth
-from tracking.landing import LANDED, NOT_OBSERVED
 from tracking.mocap import EmulatedMocap
-from tracking.wire import ground_truth_to_msgs, landing_from_msg
+from tracking.wire import ground_truth_to_msgs
 
 TRACKER = "tracking.daemon"
 

@@ -8,13 +8,14 @@ import pytest
 
 from gpn_hil.cli import SHIPPED_REPERTOIRE
 from gpn_hil.collect import clean_throws
+from gpn_hil.interface.landing import BLOCKED, LANDED, NOT_OBSERVED
 from gpn_hil.kinematics import ArmKinematics
 from gpn_hil.obstacles import BoxObstacle
 from gpn_hil.retiming import ThrowRetimer
 from tracking.cameras import ring_rig
 from tracking.frames import BALL_LABEL, Marker, MocapFrame
 from tracking.ground_truth import FLYING, HELD, GroundTruth
-from tracking.landing import BLOCKED, LANDED, NOT_OBSERVED, LandingEstimator
+from tracking.landing import LandingEstimator
 from tracking.mocap import EmulatedMocap, MocapSettings
 from tracking.tracker import BallTracker
 from tracking.triangulation import triangulate

@@ -153,7 +153,8 @@ class TrackerDaemon:
 
     def handle_frame(self, frame) -> None:
         """Republish a frame and publish what the tracker makes of it."""
-        from tracking.wire import frame_to_msg, landing_to_msg
+        from gpn_hil.interface.landing import landing_to_msg
+        from tracking.wire import frame_to_msg
 
         if self.natnet_server is not None:
             self.natnet_server.send(frame)
@@ -195,7 +196,7 @@ class TrackerDaemon:
             silent = time.monotonic() - self._last_frame_wall
             event = self.tracker.check_timeout(last_time + silent)
             if event is not None:
-                from tracking.wire import landing_to_msg
+                from gpn_hil.interface.landing import landing_to_msg
 
                 self.landing_out.put(messages.encode(landing_to_msg(event)))
                 self.events_published += 1

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-LANDED, BLOCKED, NOT_OBSERVED = "landed", "blocked", "not_observed"
+from gpn_hil.interface.landing import BLOCKED, LANDED, NOT_OBSERVED, LandingEvent
 
 
 @dataclass(frozen=True)
@@ -75,31 +75,6 @@ class LandingSettings:
     min_speed: float = 0.5
     confirm_s: float = 0.06
     timeout_s: float = 1.0
-
-
-@dataclass(frozen=True)
-class LandingEvent:
-    """What the tracker reports about one throw.
-
-    Attributes:
-        outcome: LANDED, BLOCKED or NOT_OBSERVED.
-        point: (2,) landing (or blocking) point x, y, m; None if nothing was estimated.
-        time: when it landed (or was blocked), s on the frames' clock; None if unknown.
-        height: z where the flight ended, m (resting height if it landed).
-        uncertainty_m: 1-σ horizontal uncertainty of `point`.
-        observations: flight points the estimate rests on.
-        final: False for an in-flight forecast.
-        throw_id: the throw, when the source says.
-    """
-
-    outcome: str
-    point: np.ndarray | None
-    time: float | None
-    height: float | None
-    uncertainty_m: float
-    observations: int
-    final: bool
-    throw_id: int = 0
 
 
 class BallisticFit:

@@ -15,8 +15,9 @@ from collections import Counter
 
 import numpy as np
 
+from gpn_hil.interface.landing import LandingEvent
 from tracking.frames import BALL_LABEL, MocapFrame
-from tracking.landing import LandingEstimator, LandingEvent, LandingSettings
+from tracking.landing import LandingEstimator, LandingSettings
 
 logger = logging.getLogger(__name__)
 

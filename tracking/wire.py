@@ -15,9 +15,6 @@ import numpy as np
 from gpn_hil.interface.messages import MessageError, header, message_type, seconds
 from tracking.frames import Marker, MocapFrame
 from tracking.ground_truth import GroundTruth
-from tracking.landing import BLOCKED, LANDED, NOT_OBSERVED, LandingEvent
-
-_OUTCOMES = (LANDED, BLOCKED, NOT_OBSERVED)
 
 
 def frame_to_msg(frame: MocapFrame):
@@ -60,46 +57,6 @@ def frame_from_msg(msg) -> MocapFrame:
     )
     return MocapFrame(
         msg.frame_number, seconds(msg.header.stamp), markers, time.time(), msg.throw_id
-    )
-
-
-def landing_to_msg(event: LandingEvent):
-    """gpn_hil_msgs/msg/LandingEvent."""
-    has_point = event.point is not None
-    x, y = (float(event.point[0]), float(event.point[1])) if has_point else (0.0, 0.0)
-    return message_type("gpn_hil_msgs/msg/LandingEvent")(
-        header=header(event.time if event.time is not None else 0.0),
-        throw_id=event.throw_id,
-        outcome=event.outcome,
-        final=event.final,
-        has_point=has_point,
-        point=message_type("geometry_msgs/msg/Point")(x, y, event.height or 0.0),
-        uncertainty=event.uncertainty_m,
-        observations=event.observations,
-    )
-
-
-def landing_from_msg(msg) -> LandingEvent:
-    """A `LandingEvent`.
-
-    Raises:
-        MessageError: an unknown outcome or a non-finite point.
-    """
-    if msg.outcome not in _OUTCOMES:
-        raise MessageError(f"landing outcome {msg.outcome!r} is not one of {_OUTCOMES}")
-    point = np.array([msg.point.x, msg.point.y]) if msg.has_point else None
-    if point is not None and not np.isfinite(point).all():
-        raise MessageError("landing point is not finite")
-    when = seconds(msg.header.stamp)
-    return LandingEvent(
-        msg.outcome,
-        point,
-        when if when > 0 else None,
-        msg.point.z if msg.outcome != NOT_OBSERVED else None,
-        float(msg.uncertainty),
-        msg.observations,
-        msg.final,
-        msg.throw_id,
     )
 
 
