@@ -70,7 +70,7 @@ def test_ground_truth_covers_hand_flight_and_rest(model, throws) -> None:
 def test_capturing_piece_by_piece_equals_capturing_whole(model, throws) -> None:
     _, result = throws[0]
     truth = GroundTruth.from_throw(result, ArmKinematics(model))
-    settings = MocapSettings(jitter_s=0.0, bunching=0.0)
+    settings = MocapSettings()
     with EmulatedMocap(model, settings) as whole:
         expected = whole.capture(truth)
     pieces, last = [], -np.inf
@@ -80,9 +80,14 @@ def test_capturing_piece_by_piece_equals_capturing_whole(model, throws) -> None:
                 *(a[truth.times <= end] for a in (truth.times, truth.ball, truth.arm, truth.phase))
             )
             frames = piecewise.capture(part, after=last)
-            last = frames[-1].capture_time if frames else last
+            last = max((f.capture_time for f in frames), default=last)
             pieces.extend(frames)
     assert [f.capture_time for f in pieces] == [f.capture_time for f in expected]
+    # Noise is drawn per frame, so the pieces see exactly what the whole sees.
+    for piece, whole_frame in zip(pieces, expected, strict=True):
+        assert (piece.ball() is None) == (whole_frame.ball() is None)
+        if piece.ball() is not None:
+            np.testing.assert_array_equal(piece.ball().position, whole_frame.ball().position)
 
 
 @pytest.mark.parametrize(

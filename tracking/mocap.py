@@ -32,6 +32,7 @@ from tracking.ground_truth import GroundTruth
 from tracking.triangulation import triangulate
 
 _EXPOSURE_SAMPLES = 5
+_NOISE, _DELIVERY = 0, 1  # random streams of a frame
 
 
 @dataclass(frozen=True)
@@ -163,7 +164,6 @@ class EmulatedMocap:
         self.cameras = cameras or ring_rig()
         self.radius = model.config.ball.radius
         self.scene = OcclusionScene(model, obstacles)
-        self._rng = np.random.default_rng(self.settings.seed)
         self._origins = np.array([c.position for c in self.cameras], float)
         self._next_frame = 0
 
@@ -185,11 +185,16 @@ class EmulatedMocap:
 
     def observe(self, truth: GroundTruth, times: np.ndarray) -> list[list[tuple[int, np.ndarray]]]:
         """Per frame, the (camera index, centroid px) of every camera that sees the ball."""
+        if len(times) == 0:
+            return []
         s = self.settings
         offsets = np.linspace(-s.exposure_s / 2, s.exposure_s / 2, _EXPOSURE_SAMPLES)
         sub_ball, _ = truth.at((times[:, None] + offsets[None]).ravel())
         sub_ball = sub_ball.reshape(len(times), _EXPOSURE_SAMPLES, 3)
         middle, arm = truth.at(times)
+        noise = np.stack(
+            [self._frame_rng(t, _NOISE).normal(size=(len(self.cameras), 2)) for t in times]
+        )
         seen: list[list[tuple[int, np.ndarray]]] = [[] for _ in times]
         candidates = np.zeros((len(times), len(self.cameras)), dtype=bool)
         centroids = np.zeros((len(times), len(self.cameras), 2))
@@ -202,7 +207,7 @@ class EmulatedMocap:
             streak = np.linalg.norm(pixels[:, -1] - pixels[:, 0], axis=1)
             blob = 2 * camera.focal_px * self.radius / np.maximum(depth, 1e-6)
             sigma = s.pixel_noise_px * np.sqrt(1 + (streak / np.maximum(blob, 1e-6)) ** 2)
-            centroid = centroid + self._rng.normal(size=centroid.shape) * sigma[:, None]
+            centroid = centroid + noise[:, j] * sigma[:, None]
             candidates[:, j] = (depth > 0.1) & (blob >= s.min_blob_px) & camera.in_image(centroid)
             centroids[:, j] = centroid
         for k in range(len(times)):
@@ -244,34 +249,19 @@ class EmulatedMocap:
                             marker.rays,
                         ),
                     )
-            delay = s.exposure_s / 2 + s.latency_s + self._rng.exponential(s.jitter_s)
-            frames.append(
-                MocapFrame(frame_number, float(time), markers, float(time + delay), truth.throw_id)
+            rng = self._frame_rng(time, _DELIVERY)
+            delay = s.exposure_s / 2 + s.latency_s + rng.exponential(s.jitter_s)
+            frame = MocapFrame(
+                frame_number, float(time), markers, float(time + delay), truth.throw_id
             )
-        return self._deliver(frames)
+            frames.append((frame, rng.random() < s.dropout, rng.random() < s.bunching))
+        return _deliver(frames)
 
-    def _deliver(self, frames: list[MocapFrame]) -> list[MocapFrame]:
-        # A frame held back goes out with the next one; a dropped one never arrives. Delivery
-        # stays in order (one UDP path), so a late frame delays those behind it.
-        s = self.settings
-        delivered: list[MocapFrame] = []
-        held: list[MocapFrame] = []
-        last = -np.inf
-        for frame in frames:
-            if self._rng.random() < s.dropout:
-                continue
-            if self._rng.random() < s.bunching:
-                held.append(frame)
-                continue
-            at = max(frame.delivery_time, last)
-            for waiting in held:
-                delivered.append(_delivered_at(waiting, at))
-            held = []
-            delivered.append(_delivered_at(frame, at))
-            last = at
-        for waiting in held:
-            delivered.append(_delivered_at(waiting, max(waiting.delivery_time, last)))
-        return delivered
+    def _frame_rng(self, time: float, purpose: int) -> np.random.Generator:
+        # One generator per frame (its index on the frame grid) and purpose: a frame's noise
+        # does not depend on how the ground truth was cut into pieces or what came before.
+        index = round(time * self.settings.rate_hz)
+        return np.random.default_rng([self.settings.seed, purpose, index])
 
     def close(self) -> None:
         self.scene.close()
@@ -281,6 +271,27 @@ class EmulatedMocap:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _deliver(frames: list[tuple[MocapFrame, bool, bool]]) -> list[MocapFrame]:
+    """Frames in delivery order from (frame, lost, held back): a frame held back goes out with
+    the next one; a lost one never arrives. Delivery stays in order (one UDP path), so a late
+    frame delays those behind it."""
+    delivered: list[MocapFrame] = []
+    waiting: list[MocapFrame] = []
+    last = -np.inf
+    for frame, lost, held in frames:
+        if lost:
+            continue
+        if held:
+            waiting.append(frame)
+            continue
+        at = max(frame.delivery_time, last)
+        delivered.extend(_delivered_at(f, at) for f in (*waiting, frame))
+        waiting = []
+        last = at
+    delivered.extend(_delivered_at(f, max(f.delivery_time, last)) for f in waiting)
+    return delivered
 
 
 def _delivered_at(frame: MocapFrame, time: float) -> MocapFrame:
