@@ -121,19 +121,45 @@ def _family(name: str):
     return importlib.import_module(FAMILIES[name])
 
 
-def _landing_area(landing: np.ndarray) -> dict:
-    # Occupancy of the training landing points on a 10 cm grid, dilated by one cell: a condition
-    # in an empty cell is an extrapolation.
-    low = np.floor(landing.min(axis=0) / _AREA_CELL) * _AREA_CELL - _AREA_CELL
-    cells = np.floor((landing - low) / _AREA_CELL).astype(int)
-    shape = cells.max(axis=0) + 2
-    grid = np.zeros(shape, dtype=bool)
-    grid[cells[:, 0], cells[:, 1]] = True
-    dilated = grid.copy()
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            dilated |= np.roll(np.roll(grid, dx, axis=0), dy, axis=1)
-    return {"origin": low.tolist(), "occupied": dilated.tolist()}
+@dataclass(frozen=True)
+class LandingArea:
+    """Where training landing points lie: a 10 cm occupancy grid, dilated by one cell. A
+    condition in an empty cell is an extrapolation.
+
+    Attributes:
+        origin: (2,) corner of cell (0, 0), m. occupied: (X, Y) bool grid.
+    """
+
+    origin: np.ndarray
+    occupied: np.ndarray
+
+    @classmethod
+    def of(cls, landing: np.ndarray) -> LandingArea:
+        """The area of (N, 2) landing points."""
+        low = np.floor(landing.min(axis=0) / _AREA_CELL) * _AREA_CELL - _AREA_CELL
+        cells = np.floor((landing - low) / _AREA_CELL).astype(int)
+        grid = np.zeros(cells.max(axis=0) + 2, dtype=bool)
+        grid[cells[:, 0], cells[:, 1]] = True
+        dilated = grid.copy()
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                dilated |= np.roll(np.roll(grid, dx, axis=0), dy, axis=1)
+        return cls(low, dilated)
+
+    def to_dict(self) -> dict:
+        return {"origin": np.asarray(self.origin).tolist(), "occupied": self.occupied.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> LandingArea:
+        return cls(np.asarray(data["origin"], float), np.asarray(data["occupied"], dtype=bool))
+
+    def outside(self, conditions: np.ndarray) -> np.ndarray:
+        """(M,) whether each (M, 2) condition lies outside the area."""
+        cells = np.floor((conditions - self.origin) / _AREA_CELL).astype(int)
+        inside = ((cells >= 0) & (cells < self.occupied.shape)).all(axis=1)
+        result = np.ones(len(conditions), dtype=bool)
+        result[inside] = ~self.occupied[cells[inside, 0], cells[inside, 1]]
+        return result
 
 
 def _check_training_data(policies: np.ndarray, landing: np.ndarray, model: BaxterModel) -> None:
@@ -212,7 +238,7 @@ class PolicyModelTrainer(ABC):
         self.normalizer = Normalizer(
             low, high, landing.min(axis=0) - margin, landing.max(axis=0) + margin
         )
-        self.area = _landing_area(landing)
+        self.area = LandingArea.of(landing)
         torch.use_deterministic_algorithms(True)
         torch.manual_seed(config.seed)
         self.networks, self.optimizers = self._build()
@@ -287,7 +313,7 @@ class PolicyModelTrainer(ABC):
             "epoch": self.epoch,
             "updates": self.updates,
             "normalizer": self.normalizer.to_dict(),
-            "area": self.area,
+            "area": self.area.to_dict(),
             "history": self.history,
         }
         state: dict[str, Any] = {"meta": json.dumps(meta), "rng": self.rng.get_state()}
@@ -354,6 +380,26 @@ class Samples:
         return np.argsort(error, axis=1, kind="stable")
 
 
+def checked_conditions(conditions, n: int) -> np.ndarray:
+    """(M, 2) float conditions from (2,) or (M, 2) input.
+
+    Raises:
+        ValueError: wrong shape, non-finite values, or n < 1.
+    """
+    conditions = np.asarray(conditions, dtype=float)
+    if conditions.ndim == 1:
+        conditions = conditions[None]
+    if conditions.ndim != 2 or conditions.shape[1] != 2:
+        raise ValueError(
+            f"conditions must be (2,) or (M, 2) landing points, got {conditions.shape}"
+        )
+    if not np.isfinite(conditions).all():
+        raise ValueError("conditions must be finite landing points (got NaN or inf)")
+    if n < 1:
+        raise ValueError(f"n must be at least 1, got {n}")
+    return conditions
+
+
 class PolicySampler(ABC):
     """Draws policies for landing points from a trained model of any family.
 
@@ -365,8 +411,7 @@ class PolicySampler(ABC):
         self.meta = meta
         self.config = _family(meta["model"]).config_from_dict(meta["config"])
         self.normalizer = Normalizer.from_dict(meta["normalizer"])
-        self._origin = np.asarray(meta["area"]["origin"])
-        self._occupied = np.asarray(meta["area"]["occupied"], dtype=bool)
+        self.area = LandingArea.from_dict(meta["area"])
 
     @abstractmethod
     def _draw(
@@ -376,11 +421,7 @@ class PolicySampler(ABC):
 
     def is_extrapolation(self, conditions: np.ndarray) -> np.ndarray:
         """(M,) whether each (M, 2) condition lies outside the training landing area."""
-        cells = np.floor((conditions - self._origin) / _AREA_CELL).astype(int)
-        inside = ((cells >= 0) & (cells < self._occupied.shape)).all(axis=1)
-        result = np.ones(len(conditions), dtype=bool)
-        result[inside] = ~self._occupied[cells[inside, 0], cells[inside, 1]]
-        return result
+        return self.area.outside(conditions)
 
     def sample(self, conditions: np.ndarray, n: int, seed: int | None = None) -> Samples:
         """n policies for each condition.
@@ -393,17 +434,7 @@ class PolicySampler(ABC):
         Raises:
             ValueError: wrong shape or non-finite conditions, or n < 1.
         """
-        conditions = np.asarray(conditions, dtype=float)
-        if conditions.ndim == 1:
-            conditions = conditions[None]
-        if conditions.ndim != 2 or conditions.shape[1] != 2:
-            raise ValueError(
-                f"conditions must be (2,) or (M, 2) landing points, got {conditions.shape}"
-            )
-        if not np.isfinite(conditions).all():
-            raise ValueError("conditions must be finite landing points (got NaN or inf)")
-        if n < 1:
-            raise ValueError(f"n must be at least 1, got {n}")
+        conditions = checked_conditions(conditions, n)
         m = len(conditions)
         rng = torch.Generator().manual_seed(seed) if seed is not None else None
         unit = torch.tensor(

@@ -1,0 +1,68 @@
+"""The paper's baselines (lookup, lookup with noise, conditional KDE) on the shipped repertoire."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpn_hil.baselines import ConditionalKDE, RepertoireLookup
+from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil.policy import validate_policies
+
+
+@pytest.fixture(scope="module")
+def repertoire():
+    with np.load(SHIPPED_REPERTOIRE) as data:
+        return data["policies"], data["landing"]
+
+
+def test_lookup_returns_the_nearest_recorded_throws(repertoire, model) -> None:
+    policies, landing = repertoire
+    lookup = RepertoireLookup(policies, landing, model)
+    target = landing[100]
+    samples = lookup.sample(target, 10)
+    distances = np.linalg.norm(samples.landing[0] - target, axis=1)
+    assert distances[0] == 0 and (np.diff(distances) >= 0).all()
+    everyone = np.sort(np.linalg.norm(landing[np.isfinite(landing).all(1)] - target, axis=1))
+    np.testing.assert_allclose(distances, everyone[:10])
+    np.testing.assert_array_equal(samples.policies[0, 0], policies[100])
+
+
+def test_lookup_noise_stays_in_limits_and_grows_the_spread(repertoire, model, forward) -> None:
+    policies, landing = repertoire
+    target = landing[200]
+    spreads = []
+    for noise in (0.0, 0.02, 0.1):
+        samples = RepertoireLookup(policies, landing, model, noise=noise).sample(target, 10, 0)
+        validate_policies(samples.policies[0], model)
+        predicted = forward.predict(samples.policies[0]).landing
+        np.testing.assert_allclose(samples.landing[0], predicted, atol=0.03)
+        spreads.append(np.linalg.norm(predicted - target, axis=1).mean())
+    assert spreads[0] < spreads[1] < spreads[2]
+
+
+def test_kde_samples_near_the_condition_and_flags_extrapolation(repertoire, model) -> None:
+    policies, landing = repertoire
+    targets = np.array([landing[300], [9.0, 9.0]])
+    everyone = np.median(np.linalg.norm(landing[np.isfinite(landing).all(1)] - targets[0], axis=1))
+    medians = []
+    for scale in (1.0, 0.25):
+        kde = ConditionalKDE(policies, landing, model, bandwidth_scale=scale)
+        samples = kde.sample(targets, 200, seed=1)
+        validate_policies(samples.policies.reshape(-1, 15), model)
+        assert samples.extrapolated.tolist() == [False, True]
+        medians.append(np.median(np.linalg.norm(samples.landing[0] - targets[0], axis=1)))
+    # Draws land nearer the condition than the repertoire at large, and nearer still with a
+    # narrower policy kernel (Scott's rule is broad in 15-D).
+    assert medians[1] < 0.15 * everyone and medians[0] < 0.6 * everyone
+    again = kde.sample(targets, 200, seed=1)
+    np.testing.assert_array_equal(again.policies, samples.policies)
+
+
+@pytest.mark.parametrize("bad", [np.array([np.nan, 0.0]), np.zeros(3)])
+def test_baselines_refuse_bad_conditions(repertoire, model, bad) -> None:
+    for sampler in (RepertoireLookup(*repertoire, model), ConditionalKDE(*repertoire, model)):
+        with pytest.raises(ValueError, match="conditions"):
+            sampler.sample(bad, 4)
+    with pytest.raises(ValueError, match="noise"):
+        RepertoireLookup(*repertoire, model, noise=-0.1)
