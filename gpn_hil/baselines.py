@@ -3,6 +3,8 @@
 - `RepertoireLookup` (IV.A): the n repertoire throws whose recorded landing is nearest c,
   optionally with Gaussian noise (σ as a share of each joint's range, in the normalised policy
   space, clipped to the limits), as in the paper's QD-with-noise sweep.
+- `BayesOptSearch` (IV.D): Bayesian optimisation from the best QD throw, a trial budget per
+  target, each trial executed (`bayesian-optimization`, GP with UCB).
 - `ConditionalKDE` (IV.D): a kernel density estimate of p(π | c) over the repertoire. A sample
   picks a repertoire throw with weight exp(−‖c − cᵢ‖² / 2h²) and perturbs its policy with a
   Gaussian kernel (Scott's bandwidth in the normalised policy space), clipped to the limits.
@@ -119,3 +121,68 @@ class ConditionalKDE(_RepertoireSampler):
             chosen.append(rng.choice(len(self.policies), size=n, p=weights / weights.sum()))
         policies = self._perturbed(self.policies[np.array(chosen)], self.policy_bandwidth, rng)
         return self._samples(conditions, policies)
+
+
+class BayesOptSearch:
+    """Bayesian optimisation from the best QD throw, with a trial budget (paper IV.D).
+
+    For a target c it starts at the repertoire throw that lands nearest c (lookup), then asks the
+    `bayesian-optimization` library (GP, upper confidence bound) for trials inside a box of
+    ±`box` of each joint's normalised range around it, maximising −‖landing − c‖. Each trial is
+    executed by `evaluate` (the emulator in the experiments; a real robot would do). `sample(c,
+    n)` returns the n trials (the first is the QD throw itself) with their *observed* landings.
+
+    Args:
+        lookup: a `RepertoireLookup` of the repertoire.
+        evaluate: policy (15,) → observed landing (2,), or None if the throw did not land.
+        box: half-width of the search box, share of the normalised range. Landing is sensitive:
+            at 0.1 the trials land 0.2–0.6 m off. At 0.02, on 4 targets 5 cm from a recorded
+            landing, the best of the 9 later emulator trials beat the QD throw on 2 (2.7 → 0.4
+            cm; 0.4 → 0.3 cm) and did worse on 2, where the QD throw was already within 6 mm.
+    """
+
+    def __init__(self, lookup: RepertoireLookup, evaluate, box: float = 0.02) -> None:
+        if not 0 < box <= 1:
+            raise ValueError(f"box must be in (0, 1], got {box}")
+        self.lookup, self.evaluate, self.box = lookup, evaluate, box
+
+    def is_extrapolation(self, conditions: np.ndarray) -> np.ndarray:
+        return self.lookup.is_extrapolation(conditions)
+
+    def sample(self, conditions, n: int = 10, seed: int | None = None) -> Samples:
+        """n trials per condition (the budget), in the order they were tried."""
+        from bayes_opt import BayesianOptimization, acquisition
+
+        conditions = checked_conditions(conditions, n)
+        normalizer = self.lookup.normalizer
+        all_policies, all_landing = [], []
+        for c in conditions:
+            start = normalizer.policy_to_unit(self.lookup.sample(c, 1).policies[0, 0])
+            bounds = {
+                f"p{i}": (max(-1.0, v - self.box), min(1.0, v + self.box))
+                for i, v in enumerate(start)
+            }
+            optimizer = BayesianOptimization(
+                f=None,
+                pbounds=bounds,
+                acquisition_function=acquisition.UpperConfidenceBound(kappa=2.5),
+                random_state=seed,
+                verbose=0,
+                allow_duplicate_points=True,
+            )
+            trial = {f"p{i}": float(v) for i, v in enumerate(start)}
+            policies, landings = [], []
+            for _ in range(n):
+                unit = np.array([trial[f"p{i}"] for i in range(15)])
+                policy = normalizer.policy_from_unit(unit)
+                landed = self.evaluate(policy)
+                error = 10.0 if landed is None else float(np.linalg.norm(np.asarray(landed) - c))
+                optimizer.register(params=trial, target=-error)
+                policies.append(policy)
+                landings.append(np.full(2, np.nan) if landed is None else np.asarray(landed, float))
+                trial = optimizer.suggest()
+            all_policies.append(policies)
+            all_landing.append(landings)
+        return Samples(
+            np.array(all_policies), np.array(all_landing), self.is_extrapolation(conditions)
+        )

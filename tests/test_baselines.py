@@ -66,3 +66,30 @@ def test_baselines_refuse_bad_conditions(repertoire, model, bad) -> None:
             sampler.sample(bad, 4)
     with pytest.raises(ValueError, match="noise"):
         RepertoireLookup(*repertoire, model, noise=-0.1)
+
+
+def test_bayesopt_starts_at_the_best_qd_throw_and_improves_on_it(
+    repertoire, model, emulator
+) -> None:
+    from gpn_hil.baselines import BayesOptSearch
+    from gpn_hil.retiming import RetimedThrow, ThrowRetimer
+
+    policies, landing = repertoire
+    retimer = ThrowRetimer(model)
+
+    def evaluate(policy):
+        throw = retimer.retime(policy)
+        if not isinstance(throw, RetimedThrow):
+            return None
+        result = emulator.execute(throw.trajectory, throw.release_time)
+        return result.landing_point if result.landed_on == "floor" else None
+
+    lookup = RepertoireLookup(policies, landing, model)
+    # A target between repertoire landings, so the best QD throw misses it a little.
+    target = landing[500] + np.array([0.04, -0.03])
+    samples = BayesOptSearch(lookup, evaluate).sample(target, 10, seed=0)
+    assert samples.policies.shape == (1, 10, 15)
+    validate_policies(samples.policies[0], model)
+    np.testing.assert_allclose(samples.policies[0, 0], lookup.sample(target, 1).policies[0, 0])
+    errors = np.linalg.norm(samples.landing[0] - target, axis=1)
+    assert np.nanmin(errors[1:]) < errors[0]  # ten trials find a throw nearer the target
