@@ -9,7 +9,7 @@ go out as the throw happens.
 After a throw the emulated arm is put back at the start pose, where the next throw begins (a real
 arm would drive there; the emulator resets, as its world is restored for every throw). The
 ground-truth clock is the wall clock at the start of the throw plus simulated time, never going
-back from one throw to the next.
+back from one throw to the next (in fast mode it runs ahead of the wall clock).
 """
 
 from __future__ import annotations
@@ -79,7 +79,9 @@ class EmulatorDriver(ArmDriver):
         self, throw_id: int, trajectory: JointTrajectory, release_time: float, monitor: Monitor
     ) -> ExecutionReport:
         self._stop.clear()
-        start = max(time.time(), self._clock + 0.1)
+        # The clock never goes back: in real time it is the wall clock (the previous throw's
+        # last sample, at rest, was paced to it); in fast mode it runs ahead of the wall.
+        start = max(time.time(), self._clock + _SAMPLE_S)
         batch: dict[str, list] = {"times": [], "ball": [], "arm": [], "phase": []}
         ground_truth = messages.message_type("gpn_hil_msgs/msg/BallGroundTruth")
 
