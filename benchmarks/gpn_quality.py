@@ -1,8 +1,8 @@
 """Generative model quality in the emulator against plain repertoire lookup (issue #5 items 5, 6).
 
-Targets: a 5×5 grid over the central 90 % (5th–95th percentile box) of the repertoire's landing
-points; a grid point in a cell the repertoire never reaches (the GPN flags it as extrapolation,
-e.g. inside the ring around the robot) is moved to the nearest repertoire landing point. For each
+Targets: Experiment 1's 5×5 grid (`gpn_hil.experiments.context.target_grid`); the measures are
+`gpn_hil.experiments.metrics` (`gpn-hil experiment 1` is the full experiment, both protocols;
+this script adds the mode count and compares checkpoints). For each
 target, 10 policies from each method are retimed and executed in the pybullet emulator:
 
 - each checkpoint given (GPN, flow matching): 10 raw samples of p(π | c) (the paper's protocol;
@@ -34,23 +34,14 @@ from gpn_hil.baxter import BaxterModel
 from gpn_hil.cli import SHIPPED_REPERTOIRE
 from gpn_hil.collect import execute_episode, start_emulator_worker
 from gpn_hil.collision import CollisionChecker
+from gpn_hil.experiments import metrics
+from gpn_hil.experiments.context import target_grid
 from gpn_hil.forward_model import ForwardModel
-from gpn_hil.generative import PolicySampler, load_sampler
+from gpn_hil.generative import load_sampler
 from gpn_hil.qd_search import SearchConfig, throw_measures
 from gpn_hil.retiming import RetimedThrow, ThrowRetimer
 
 SHIPPED_MODEL = SHIPPED_REPERTOIRE.with_name("gpn.pt")
-
-
-def targets_grid(landing: np.ndarray, sampler: PolicySampler) -> np.ndarray:
-    """(25, 2) targets over the repertoire's landing area (see the module docstring)."""
-    low, high = np.percentile(landing, 5, axis=0), np.percentile(landing, 95, axis=0)
-    xs, ys = np.linspace(low[0], high[0], 5), np.linspace(low[1], high[1], 5)
-    grid = np.array([[x, y] for x in xs for y in ys])
-    outside = sampler.is_extrapolation(grid)
-    for i in np.flatnonzero(outside):
-        grid[i] = landing[np.argmin(np.linalg.norm(landing - grid[i], axis=1))]
-    return grid
 
 
 def style_cells(policies: np.ndarray, model: BaxterModel) -> np.ndarray:
@@ -84,15 +75,12 @@ def evaluate(method: str, per_target: list[np.ndarray], targets: np.ndarray, poo
         episodes = pool.map(execute_episode, executable) if executable else []
         landed = [e for e in episodes if np.isfinite(e["landing"]).all()]
         errors = np.array([np.linalg.norm(e["landing"] - target) for e in landed])
-        balls = np.array([e["ball_positions"] for e in landed])
-        diversity = (
-            float(np.sqrt(balls.var(axis=0).sum(axis=-1)).mean()) if len(landed) > 1 else 0.0
-        )
+        balls = np.array([e["ball_positions"] for e in landed]).reshape(-1, 32, 3)
         rows.append(
             {
                 "target": target.tolist(),
-                "rmse_m": float(np.sqrt(np.mean(errors**2))) if len(errors) else float("nan"),
-                "diversity_m": diversity,
+                "rmse_m": metrics.rmse(errors),
+                "diversity_m": metrics.diversity(balls),
                 "executable": len(executable),
                 "landed": len(landed),
                 "collision_free_share": float(np.mean(free)) if free else 0.0,
@@ -103,12 +91,7 @@ def evaluate(method: str, per_target: list[np.ndarray], targets: np.ndarray, poo
         )
     rmse = np.array([r["rmse_m"] for r in rows])
     diversity = np.array([r["diversity_m"] for r in rows])
-    accuracy = np.clip(1 - rmse, 0, None)
-    harmonic = np.where(
-        accuracy + diversity > 0,
-        2 * accuracy * diversity / np.maximum(accuracy + diversity, 1e-12),
-        0.0,
-    )
+    harmonic = metrics.harmonic_mean(rmse, diversity)
     summary = {
         "method": method,
         "rmse_m_median": float(np.nanmedian(rmse)),
@@ -135,7 +118,7 @@ def main() -> None:
     samplers = {path: load_sampler(path) for path in args.checkpoint}
     with np.load(args.repertoire) as data:
         policies, landing = data["policies"], data["landing"]
-    targets = targets_grid(landing, next(iter(samplers.values())))
+    targets = target_grid(landing, 5)
     chosen = {}
     for path, sampler in samplers.items():
         samples = sampler.sample(targets, max(args.candidates, 10), seed=args.seed)

@@ -261,9 +261,19 @@ def _up(args: argparse.Namespace) -> int:
 
     stop = stop_on_signals()
     try:
-        with local_stack(args.endpoint, fast=args.fast, model=args.model, echo=args.verbose):
+        if args.fast and args.backend != "emulator":
+            print("error: --fast is for the emulator backend only", file=sys.stderr)
+            return 2
+        with local_stack(
+            args.endpoint,
+            fast=args.fast,
+            model=args.model,
+            echo=args.verbose,
+            backend=args.backend,
+        ):
+            robot = "" if args.backend == "emulator" else ", the emulated robot on its wire"
             print(
-                f"stack up on {args.endpoint}: router, gpn-hil-driver (emulator), "
+                f"stack up on {args.endpoint}: router{robot}, gpn-hil-driver ({args.backend}), "
                 "gpn-hil-tracker, gpn-hil-planner. Ctrl-C stops it."
             )
             print(f"try: gpn-hil throw --target 1.0 -0.8 --connect {args.endpoint}", flush=True)
@@ -273,6 +283,49 @@ def _up(args: argparse.Namespace) -> int:
         return 1
     print("stack stopped")
     return 0
+
+
+def _home(args: argparse.Namespace) -> int:
+    from gpn_hil.baxter import BaxterModel
+    from gpn_hil.interface import messages
+    from gpn_hil.interface.bus import open_session
+    from gpn_hil.stack import wait_for
+
+    latest: dict = {}
+    start = BaxterModel().start_pose
+    with open_session(args.connect, args.listen) as session:
+        subscribers = [
+            session.declare_subscriber(
+                key,
+                lambda s, key=key, kind=kind: latest.__setitem__(
+                    key, messages.decode(s.payload.to_bytes(), kind)
+                ),
+            )
+            for key, kind in (
+                (messages.DRIVER_STATUS_KEY, "gpn_hil_msgs/msg/DriverStatus"),
+                (messages.JOINT_STATES_KEY, "sensor_msgs/msg/JointState"),
+            )
+        ]
+        if not wait_for(lambda: len(latest) == 2, 3.0):
+            print("error: no arm driver answers on this endpoint", file=sys.stderr)
+            return 1
+        session.put(
+            messages.HOME_KEY, messages.encode(messages.message_type("std_msgs/msg/Empty")())
+        )
+
+        def at_start() -> bool:
+            away = np.abs(np.asarray(latest[messages.JOINT_STATES_KEY].position) - start).max()
+            return away < 0.02 and latest[messages.DRIVER_STATUS_KEY].state == "idle"
+
+        home = wait_for(at_start, args.timeout)
+        status = latest[messages.DRIVER_STATUS_KEY]
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    if home:
+        print("the arm is at the start pose")
+        return 0
+    print(f"error: not at the start pose: driver {status.state} ({status.reason})", file=sys.stderr)
+    return 1
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -310,6 +363,49 @@ def _replay(args: argparse.Namespace) -> int:
         time.sleep(0.5)  # let subscribers of the replayed keys connect
         count = replay(session, args.file, args.speed)
     print(f"replayed {count} messages from {args.file}")
+    return 0
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from gpn_hil.experiments import EXPERIMENTS
+    from gpn_hil.experiments.runner import run_experiments
+    from gpn_hil.experiments.settings import ExperimentSettings, SettingsError
+
+    overrides = {
+        name: value
+        for name, value in (
+            ("grid", args.grid),
+            ("throws", args.throws),
+            ("pool", args.pool),
+            ("maps", args.maps),
+            ("walls", args.walls),
+            ("ks", tuple(args.k) if args.k else None),
+            ("taus", tuple(args.tau) if args.tau else None),
+            (
+                "occlusion_rates",
+                tuple(round(p / 100, 6) for p in args.occlusion) if args.occlusion else None,
+            ),
+            ("seed", args.seed),
+            ("workers", args.workers),
+        )
+        if value is not None
+    }
+    try:
+        settings = (
+            ExperimentSettings.quick(**overrides) if args.quick else ExperimentSettings(**overrides)
+        )
+    except SettingsError as error:
+        print(f"gpn-hil experiment: refused before any work: {error}", file=sys.stderr)
+        return 2
+    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    command = "gpn-hil experiment " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [args.name])
+    results = run_experiments(names, settings, args.out, command, progress=not args.no_progress)
+    for name, result in results.items():
+        print(f"Experiment {name} ({result['wall_s']:.0f} s):")
+        for claim in result["claims"]:
+            verdict = {True: "agrees", False: "DIFFERS", None: "-"}[claim["agrees"]]
+            print(f"  [{verdict}] {claim['paper']}: {claim['result']}")
+    print(f"report: {Path(args.out) / 'report.md'}")
     return 0
 
 
@@ -477,7 +573,27 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="router endpoint")
     up.add_argument("--fast", action="store_true", help="emulator faster than real time")
     up.add_argument("--model", help="generative model checkpoint for the planner")
+    up.add_argument(
+        "--backend",
+        choices=("emulator", "baxter", "ros2_control"),
+        default="emulator",
+        help="arm driver backend; baxter and ros2_control drive the pybullet Baxter "
+        "impersonating that robot on its own wire protocol (real time)",
+    )
     up.set_defaults(handler=_up)
+
+    home = sub.add_parser(
+        "home",
+        help="drive the arm to the start pose (after a stopped throw on a real arm)",
+        description=(
+            "Send robot/right_arm/home: an idle driver drives the arm to the start pose, where "
+            "every throw starts. The router lets only user 'planner' send it. Waits for the "
+            "driver to be idle again; exit status 0 when it is back at the start pose."
+        ),
+    )
+    home.add_argument("--timeout", type=float, default=30.0, help="s to wait (30)")
+    add_endpoint_arguments(home)
+    home.set_defaults(handler=_home)
 
     demo_stack = sub.add_parser(
         "demo",
@@ -518,6 +634,40 @@ def build_parser() -> argparse.ArgumentParser:
     replay_parser.add_argument("--speed", type=float, default=1.0, help="time factor (1.0)")
     add_endpoint_arguments(replay_parser)
     replay_parser.set_defaults(handler=_replay)
+
+    experiment = sub.add_parser(
+        "experiment",
+        help="reproduce the paper's experiments 1-4 in the emulator and write a report",
+        description=(
+            "Run the paper's section IV experiments on this stack's emulator and write "
+            "OUT/report.md (a 'paper's claim | this stack's result' table per experiment), the "
+            "figures (PNG) and OUT/results.json with every number. 1: conditional throwing "
+            "(Figs. 2-3); 2: random occlusions, SuccessesProportion(k, tau) (Fig. 4); 3: a wall "
+            "between robot and target, five methods (Fig. 5); 4: a target every repertoire "
+            "throw is blocked from (Fig. 6). Experiments 1-3 run under the paper's raw protocol "
+            "and the live planner's filtered one. Finished stages are cached in OUT/cache: an "
+            "interrupted run resumes. Defaults are the paper's sizes."
+        ),
+    )
+    experiment.add_argument("name", choices=["1", "2", "3", "4", "all"], help="which experiment")
+    experiment.add_argument(
+        "--quick", action="store_true", help="a reduced run (2x2 grid, 4 throws, 20 maps)"
+    )
+    experiment.add_argument("--out", default="report", help="report folder (default: report)")
+    experiment.add_argument("--grid", type=int, help="targets per side of the grid (paper: 5)")
+    experiment.add_argument("--throws", type=int, help="throws per target (paper: 10)")
+    experiment.add_argument("--pool", type=int, help="candidates the planner protocol ranks (64)")
+    experiment.add_argument("--maps", type=int, help="obstacle maps per occlusion rate (1000)")
+    experiment.add_argument("--walls", type=int, help="goal/wall setups of experiment 3 (4)")
+    experiment.add_argument("--k", type=int, nargs="+", help="minimum hits k (paper: 1..9)")
+    experiment.add_argument("--tau", type=float, nargs="+", help="hit radii, m (0, 0.1, .., 1)")
+    experiment.add_argument(
+        "--occlusion", type=float, nargs="+", metavar="PERCENT", help="occlusion rates, % (1..8)"
+    )
+    experiment.add_argument("--seed", type=int, help="seed of every draw (0)")
+    experiment.add_argument("--workers", type=int, help="emulator processes (2)")
+    experiment.add_argument("--no-progress", action="store_true", help="no progress bars")
+    experiment.set_defaults(handler=_experiment)
     return parser
 
 

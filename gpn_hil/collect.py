@@ -136,16 +136,22 @@ def _resample(times: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
     return np.column_stack([np.interp(grid, times, values[:, j]) for j in range(values.shape[1])])
 
 
+def ball_waypoints(result) -> np.ndarray:
+    """(32, 3) the ball's flight from release to touchdown (or its last sample), equally spaced
+    in time: the waypoints of the paper's diversity measure."""
+    ball_t, ball_p = result.ball_times, result.ball_positions
+    if result.landing_point is not None:  # end the flight at touchdown
+        ball_t = np.append(ball_t[ball_t < result.landing_time], result.landing_time)
+        end = np.array([*result.landing_point, result.ball_positions[-1, 2]])
+        ball_p = np.vstack([ball_p[: len(ball_t) - 1], end])
+    return _resample(ball_t, ball_p, BALL_WAYPOINTS)
+
+
 def execute_episode(policy: np.ndarray) -> dict[str, np.ndarray]:
     """Retime and execute one policy in this worker's emulator; the episode's fields."""
     throw = _worker["retimer"].retime(policy)
     result = _worker["emulator"].execute(throw.trajectory, throw.release_time)
     landed = result.landing_point is not None
-    ball_t, ball_p = result.ball_times, result.ball_positions
-    if landed:  # end the flight at touchdown, then resample equally spaced in time
-        ball_t = np.append(ball_t[ball_t < result.landing_time], result.landing_time)
-        end = np.array([*result.landing_point, result.ball_positions[-1, 2]])
-        ball_p = np.vstack([ball_p[: len(ball_t) - 1], end])
     return {
         "landing": result.landing_point if landed else np.full(2, np.nan),
         "landed_on": result.landed_on,
@@ -154,7 +160,7 @@ def execute_episode(policy: np.ndarray) -> dict[str, np.ndarray]:
         "landing_time": result.landing_time if landed else np.nan,
         "arm_times": np.linspace(0.0, result.arm_times[-1], ARM_SAMPLES),
         "arm_positions": _resample(result.arm_times, result.arm_positions, ARM_SAMPLES),
-        "ball_positions": _resample(ball_t, ball_p, BALL_WAYPOINTS),
+        "ball_positions": ball_waypoints(result),
     }
 
 

@@ -220,19 +220,13 @@ class OcclusionSettings:
             raise ValueError("cell and height must be positive")
 
 
-def random_occlusion_map(
-    settings: OcclusionSettings, rng: np.random.Generator, seed_note: str = ""
-) -> ObstacleMap:
-    """Random inaccessible floor cells covering `settings.rate` of the area (to one cell).
-
-    Cells are drawn without replacement from a grid over the area, skipping cells that overlap the
-    robot keep-out (`settings.keep_out`), so the robot always stands free.
-    """
+def occlusion_cells(settings: OcclusionSettings) -> tuple[BoxObstacle, ...]:
+    """Every cell an occlusion map may block: a grid over `settings.area`, without the cells
+    that overlap the robot keep-out (`settings.keep_out`), in (i, j) order."""
     (x0, x1), (y0, y1) = settings.area
     nx, ny = round((x1 - x0) / settings.cell), round((y1 - y0) / settings.cell)
-    wanted = round(settings.rate * nx * ny)
     half = settings.cell / 2
-    free = []
+    cells = []
     for i in range(nx):
         for j in range(ny):
             cx, cy = x0 + (i + 0.5) * settings.cell, y0 + (j + 0.5) * settings.cell
@@ -245,16 +239,36 @@ def random_occlusion_map(
                     or cy - half >= high[1]
                 ):
                     continue
-            free.append((i, j, cx, cy))
-    chosen = rng.choice(len(free), size=min(wanted, len(free)), replace=False)
-    boxes = tuple(
-        BoxObstacle(
-            name=f"cell_{free[k][0]}_{free[k][1]}",
-            center=(free[k][2], free[k][3], settings.height / 2),
-            half_extents=(half, half, settings.height / 2),
-        )
-        for k in sorted(chosen)
-    )
+            cells.append(
+                BoxObstacle(
+                    name=f"cell_{i}_{j}",
+                    center=(cx, cy, settings.height / 2),
+                    half_extents=(half, half, settings.height / 2),
+                )
+            )
+    return tuple(cells)
+
+
+def draw_occluded(settings: OcclusionSettings, free_cells: int, rng: np.random.Generator):
+    """Indices (sorted) into `occlusion_cells(settings)` of one random map's blocked cells.
+
+    The count is `settings.rate` of the whole area's cells (to one cell), at most `free_cells`.
+    """
+    (x0, x1), (y0, y1) = settings.area
+    total = round((x1 - x0) / settings.cell) * round((y1 - y0) / settings.cell)
+    wanted = round(settings.rate * total)
+    return np.sort(rng.choice(free_cells, size=min(wanted, free_cells), replace=False))
+
+
+def random_occlusion_map(
+    settings: OcclusionSettings, rng: np.random.Generator, seed_note: str = ""
+) -> ObstacleMap:
+    """Random inaccessible floor cells covering `settings.rate` of the area (to one cell).
+
+    Cells are drawn without replacement from `occlusion_cells`, so the robot always stands free.
+    """
+    cells = occlusion_cells(settings)
+    boxes = tuple(cells[k] for k in draw_occluded(settings, len(cells), rng))
     note = (
         f"occlusion rate={settings.rate:g} cell={settings.cell:g} height={settings.height:g} "
         f"area={settings.area}"

@@ -274,3 +274,38 @@ def executable(results: list[RetimedThrow | RetimingRefusedError]) -> list[Retim
 def sample_ruckig(trajectory: Trajectory, times: np.ndarray) -> tuple[np.ndarray, ...]:
     """Positions, velocities, accelerations of a ruckig trajectory at `times` (M,), each (M, D)."""
     return _Profiles.of(trajectory).sample(times)
+
+
+def move_to(
+    model: BaxterModel, start: np.ndarray, goal: np.ndarray, period: float, speed: float = 0.5
+) -> JointTrajectory:
+    """A jerk-limited move from rest at `start` to rest at `goal`, (7,) rad each, at `speed` ×
+    Baxter's velocity, acceleration and jerk limits, sampled every `period` s (a real arm's
+    drive back to the start pose after a throw).
+
+    Raises:
+        RetimingRefusedError: a position outside the joint range, or ruckig finds no move.
+    """
+    if not 0 < speed <= 1:
+        raise ValueError(f"speed must be in (0, 1], got {speed}")
+    limits = model.limits
+    for name, q in (("start", start), ("goal", goal)):
+        q = np.asarray(q, float)
+        if q.shape != (7,) or not np.isfinite(q).all():
+            raise RetimingRefusedError(f"the {name} of a move needs 7 finite joint angles")
+        if ((q < limits.lower - 1e-6) | (q > limits.upper + 1e-6)).any():
+            raise RetimingRefusedError(f"the {name} of a move is outside the joint range")
+    inp = InputParameter(7)
+    inp.current_position, inp.target_position = list(map(float, start)), list(map(float, goal))
+    inp.current_velocity = inp.current_acceleration = [0.0] * 7
+    inp.target_velocity = inp.target_acceleration = [0.0] * 7
+    inp.max_velocity = list(speed * limits.velocity)
+    inp.max_acceleration = list(speed * limits.acceleration)
+    inp.max_jerk = list(speed * limits.jerk)
+    trajectory = Trajectory(7)
+    if Ruckig(7).calculate(inp, trajectory) not in (Result.Working, Result.Finished):
+        raise RetimingRefusedError("ruckig found no move between the two poses")
+    profiles = _Profiles.of(trajectory)
+    times = np.append(np.arange(0.0, profiles.duration - period / 2, period), profiles.duration)
+    q, qd, qdd = profiles.sample(times)
+    return JointTrajectory(times, q, qd, qdd, model.joint_names)

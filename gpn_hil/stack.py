@@ -90,21 +90,27 @@ def local_stack(
     fast: bool = False,
     model: str | None = None,
     echo: bool = False,
+    backend: str = "emulator",
 ) -> Iterator[str]:
-    """Router, arm driver (emulator), tracker and planner on one loopback endpoint.
+    """Router, arm driver, tracker and planner on one loopback endpoint.
 
-    Yields the endpoint clients connect to.
+    With a real-arm `backend` ('baxter', 'ros2_control') the driver talks to the pybullet
+    Baxter impersonating that robot on its wire protocol (`robot_emulator.wire_robots`), in
+    real time. Yields the endpoint clients connect to.
     """
     endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
     connect = ["--connect", endpoint]
-    driver_args = [*connect, "-v", *(["--fast"] if fast else [])]
+    driver_args = [*connect, "-v", "--backend", backend, *(["--fast"] if fast else [])]
     planner_args = [*connect, "-v", *(["--model", model] if model else [])]
-    with (
-        running("gpn_hil.interface.router", "--listen", endpoint, echo=echo),
-        running("robot_emulator.daemon", *driver_args, echo=echo),
-        running("tracking.daemon", *connect, "-v", echo=echo),
-        running("gpn_hil.planner_daemon", *planner_args, echo=echo),
-    ):
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(running("gpn_hil.interface.router", "--listen", endpoint, echo=echo))
+        if backend != "emulator":
+            stack.enter_context(
+                running("robot_emulator.wire_robots", "--robot", backend, *connect, echo=echo)
+            )
+        stack.enter_context(running("gpn_hil.drivers.daemon", *driver_args, echo=echo))
+        stack.enter_context(running("tracking.daemon", *connect, "-v", echo=echo))
+        stack.enter_context(running("gpn_hil.planner_daemon", *planner_args, echo=echo))
         yield endpoint
 
 

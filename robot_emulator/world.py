@@ -388,9 +388,7 @@ class BaxterEmulator:
             ValueError: the trajectory is refused (nothing is simulated).
         """
         self.check_trajectory(trajectory, release_time)
-        c = self._client
-        pb.restoreState(self._initial_state, physicsClientId=c)
-        self._attach_ball()
+        run = ArmRun(self)
         dt = self._dt
         control_every = self.config.physics_hz // self.config.control_hz
         jitter = abs(self._rng.normal(0.0, self.config.release_jitter_s))
@@ -402,94 +400,15 @@ class BaxterEmulator:
         # Commands for every control tick, interpolated from the trajectory's samples.
         ticks = np.arange(0, arm_steps + 1, control_every) * dt
         target_q, target_qd = trajectory.interpolate(ticks)
-        forces = list(self._forces)
-        kp = [self.config.position_gain] * 7
-        kd = [self.config.velocity_gain] * 7
-        drag = self.model.config.ball.drag_constant() if self.config.drag else 0.0
-
-        arm_t, arm_q, arm_qd = [], [], []
-        ball_t: list[float] = []
-        ball_p: list[np.ndarray] = []
-        contacts: list[Contact] = []
-        touching: set[tuple] = set()
-        release_state = None
-        landing_point = landing_time = None
-        landed_on = "nothing"
         wall_start = time.perf_counter()
-        held = True
         step = -1
         while step + 1 < max_steps:
             step += 1
             if stop_step is None and step % control_every == 0:
                 tick = min(step // control_every, len(ticks) - 1)
-                pb.setJointMotorControlArray(
-                    self.robot,
-                    self._arm,
-                    pb.POSITION_CONTROL,
-                    targetPositions=target_q[tick],
-                    targetVelocities=target_qd[tick],
-                    forces=forces,
-                    positionGains=kp,
-                    velocityGains=kd,
-                    physicsClientId=c,
-                )
-            if not held and drag > 0.0:
-                v = np.array(self._ball_state[1])
-                force = -drag * self.model.config.ball.mass * np.linalg.norm(v) * v
-                pb.applyExternalForce(
-                    self.ball, -1, force, ball_p[-1], pb.WORLD_FRAME, physicsClientId=c
-                )
-            before_step = self._ball_state
-            pb.stepSimulation(physicsClientId=c)
-            t = (step + 1) * dt
-            states = pb.getJointStates(self.robot, self._arm, physicsClientId=c)
-            arm_t.append(t)
-            arm_q.append([s[0] for s in states])
-            arm_qd.append([s[1] for s in states])
-            if held:
-                self._attach_ball()
-                if step + 1 >= release_step and stop_step is None:
-                    held = False
-                    release_state = (t, *self._ball_state)
-                    ball_t.append(t)
-                    ball_p.append(self._ball_state[0])
-            else:
-                self._ball_state = (
-                    pb.getBasePositionAndOrientation(self.ball, physicsClientId=c)[0],
-                    pb.getBaseVelocity(self.ball, physicsClientId=c)[0],
-                )
-                ball_t.append(t)
-                ball_p.append(self._ball_state[0])
-            for point in pb.getContactPoints(physicsClientId=c):
-                # Bullet keeps manifold points up to a few mm apart; a point counts when the
-                # shapes touch or when it pushes (a speculative contact deflecting the ball).
-                if point[8] > 0.0 and point[9] <= 0.0:
-                    continue
-                key = (point[1], point[3], point[2], point[4])
-                if key in touching:
-                    continue
-                touching.add(key)
-                contact = Contact(
-                    kind=self._classify(point[1], point[2]),
-                    first=self._name(point[1], point[3]),
-                    second=self._name(point[2], point[4]),
-                    time=t,
-                    position=tuple(point[5]),
-                )
-                contacts.append(contact)
-                if (
-                    landed_on == "nothing"
-                    and not held
-                    and "ball" in (contact.first, contact.second)
-                ):
-                    other = contact.second if contact.first == "ball" else contact.first
-                    if other == "floor":
-                        landed_on = "floor"
-                        landing_point, dt_land = self._touchdown(before_step)
-                        landing_time = t - dt + dt_land
-                    elif other.startswith("obstacle/"):
-                        landed_on = other
-                        landing_point, landing_time = np.array(ball_p[-1][:2]), t
+                run.command(target_q[tick], target_qd[tick])
+            run.step(release=step + 1 >= release_step and stop_step is None)
+            t = run.t
             if self.config.realtime:
                 lag = wall_start + t - time.perf_counter()
                 if lag > 0:
@@ -497,35 +416,19 @@ class BaxterEmulator:
             if (
                 stop_step is None
                 and monitor is not None
-                and not monitor(t, arm_q[-1], arm_qd[-1], self._ball_state[0], held)
+                and not monitor(t, run.q, run.qd, run.ball, run.held)
             ):
                 stop_step = step
-                self._hold(arm_q[-1], forces)
+                run.hold(run.q)
                 # Follow a flying ball to its landing; a held one only through the hold.
-                max_steps = step + hold_steps if held else max(max_steps, step + hold_steps)
-            if landed_on != "nothing" and (
+                max_steps = step + hold_steps if run.held else max(max_steps, step + hold_steps)
+            if run.landed_on != "nothing" and (
                 step + 1 >= arm_steps if stop_step is None else step >= stop_step + hold_steps
             ):
                 break
-        if release_state is None and stop_step is None:  # cannot happen after check_trajectory
+        if run.release_state is None and stop_step is None:  # impossible after check_trajectory
             raise RuntimeError("the ball was never released")
-        if release_state is None:
-            release_state = (None, None, None)
-        return ThrowResult(
-            arm_times=np.array(arm_t),
-            arm_positions=np.array(arm_q),
-            arm_velocities=np.array(arm_qd),
-            ball_times=np.array(ball_t),
-            ball_positions=np.array(ball_p, dtype=float).reshape(-1, 3),
-            release_time=release_state[0],
-            release_position=None if release_state[1] is None else np.array(release_state[1]),
-            release_velocity=None if release_state[2] is None else np.array(release_state[2]),
-            landing_point=landing_point,
-            landing_time=landing_time,
-            landed_on=landed_on,
-            contacts=tuple(contacts),
-            stopped_at=None if stop_step is None else (stop_step + 1) * dt,
-        )
+        return run.result(None if stop_step is None else (stop_step + 1) * dt)
 
     def _hold(self, positions: list[float], forces: list[float]) -> None:
         pb.setJointMotorControlArray(
@@ -561,3 +464,173 @@ class BaxterEmulator:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class ArmRun:
+    """The arm stepped by its caller: motor targets, the gripper, one physics step at a time.
+
+    `BaxterEmulator.execute` drives one through a whole trajectory; the wire-level robot
+    emulations (`robot_emulator.wire_robots`) drive one from the commands they receive. It
+    starts from the emulator's snapshot (start pose, ball in hand); times are s since then.
+
+    Args:
+        emulator: the world it steps.
+        record: keep every sample for `result()` (a long-running robot emulation does not).
+    """
+
+    def __init__(self, emulator: BaxterEmulator, record: bool = True) -> None:
+        self.emulator = emulator
+        self.record = record
+        c = emulator._client
+        pb.restoreState(emulator._initial_state, physicsClientId=c)
+        emulator._attach_ball()
+        self._forces = list(emulator._forces)
+        self._kp = [emulator.config.position_gain] * 7
+        self._kd = [emulator.config.velocity_gain] * 7
+        ball = emulator.model.config.ball
+        self._drag = ball.drag_constant() if emulator.config.drag else 0.0
+        self.steps = 0
+        states = pb.getJointStates(emulator.robot, emulator._arm, physicsClientId=c)
+        self.q = [s[0] for s in states]
+        self.qd = [s[1] for s in states]
+        self._clear()
+
+    def _clear(self) -> None:
+        self.held = True
+        self.arm_t: list[float] = []
+        self.arm_q: list[list[float]] = []
+        self.arm_qd: list[list[float]] = []
+        self.ball_t: list[float] = []
+        self.ball_p: list[tuple] = []
+        self.contacts: list[Contact] = []
+        self._touching: set[tuple] = set()
+        self.release_state: tuple | None = None
+        self.landing_point: np.ndarray | None = None
+        self.landing_time: float | None = None
+        self.landed_on = "nothing"
+
+    @property
+    def t(self) -> float:
+        """s since the run began."""
+        return self.steps * self.emulator._dt
+
+    @property
+    def ball(self) -> tuple:
+        """(3,) the ball centre, m."""
+        return self.emulator._ball_state[0]
+
+    def command(self, q, qd) -> None:
+        """Joint-motor targets (7,) positions, rad, and (7,) velocities, rad/s."""
+        e = self.emulator
+        pb.setJointMotorControlArray(
+            e.robot,
+            e._arm,
+            pb.POSITION_CONTROL,
+            targetPositions=q,
+            targetVelocities=qd,
+            forces=self._forces,
+            positionGains=self._kp,
+            velocityGains=self._kd,
+            physicsClientId=e._client,
+        )
+
+    def hold(self, q) -> None:
+        """Hold the (7,) positions with zero velocity."""
+        self.emulator._hold(list(q), self._forces)
+
+    def new_ball(self) -> None:
+        """A new ball in the gripper where it is now (a person hands it one); the records of
+        the previous throw are dropped."""
+        self._clear()
+        self.emulator._attach_ball()
+
+    def step(self, release: bool = False) -> None:
+        """One physics step; with `release`, the gripper lets go at its end (if it holds)."""
+        e, c = self.emulator, self.emulator._client
+        if not self.held and self._drag > 0.0:
+            v = np.array(e._ball_state[1])
+            force = -self._drag * e.model.config.ball.mass * np.linalg.norm(v) * v
+            pb.applyExternalForce(
+                e.ball, -1, force, e._ball_state[0], pb.WORLD_FRAME, physicsClientId=c
+            )
+        before_step = e._ball_state
+        pb.stepSimulation(physicsClientId=c)
+        self.steps += 1
+        t = self.t
+        states = pb.getJointStates(e.robot, e._arm, physicsClientId=c)
+        self.q = [s[0] for s in states]
+        self.qd = [s[1] for s in states]
+        if self.record:
+            self.arm_t.append(t)
+            self.arm_q.append(self.q)
+            self.arm_qd.append(self.qd)
+        if self.held:
+            e._attach_ball()
+            if release:
+                self.held = False
+                self.release_state = (t, *e._ball_state)
+                self._record_ball(t)
+        else:
+            e._ball_state = (
+                pb.getBasePositionAndOrientation(e.ball, physicsClientId=c)[0],
+                pb.getBaseVelocity(e.ball, physicsClientId=c)[0],
+            )
+            self._record_ball(t)
+        self._contacts(t, before_step)
+
+    def _record_ball(self, t: float) -> None:
+        if self.record:
+            self.ball_t.append(t)
+            self.ball_p.append(self.emulator._ball_state[0])
+
+    def _contacts(self, t: float, before_step: tuple) -> None:
+        e = self.emulator
+        for point in pb.getContactPoints(physicsClientId=e._client):
+            # Bullet keeps manifold points up to a few mm apart; a point counts when the
+            # shapes touch or when it pushes (a speculative contact deflecting the ball).
+            if point[8] > 0.0 and point[9] <= 0.0:
+                continue
+            key = (point[1], point[3], point[2], point[4])
+            if key in self._touching:
+                continue
+            self._touching.add(key)
+            contact = Contact(
+                kind=e._classify(point[1], point[2]),
+                first=e._name(point[1], point[3]),
+                second=e._name(point[2], point[4]),
+                time=t,
+                position=tuple(point[5]),
+            )
+            self.contacts.append(contact)
+            if (
+                self.landed_on == "nothing"
+                and not self.held
+                and "ball" in (contact.first, contact.second)
+            ):
+                other = contact.second if contact.first == "ball" else contact.first
+                if other == "floor":
+                    self.landed_on = "floor"
+                    self.landing_point, dt_land = e._touchdown(before_step)
+                    self.landing_time = t - e._dt + dt_land
+                elif other.startswith("obstacle/"):
+                    self.landed_on = other
+                    self.landing_point, self.landing_time = np.array(e._ball_state[0][:2]), t
+
+    def result(self, stopped_at: float | None = None) -> ThrowResult:
+        """What the recorded run did."""
+        release = self.release_state or (None, None, None)
+        return ThrowResult(
+            arm_times=np.array(self.arm_t),
+            arm_positions=np.array(self.arm_q),
+            arm_velocities=np.array(self.arm_qd),
+            ball_times=np.array(self.ball_t),
+            ball_positions=np.array(self.ball_p, dtype=float).reshape(-1, 3),
+            release_time=release[0],
+            release_position=None if release[1] is None else np.array(release[1]),
+            release_velocity=None if release[2] is None else np.array(release[2]),
+            landing_point=self.landing_point,
+            landing_time=self.landing_time,
+            landed_on=self.landed_on,
+            contacts=tuple(self.contacts),
+            stopped_at=stopped_at,
+        )

@@ -14,7 +14,13 @@ from gpn_hil.interface.bus import open_session
 from gpn_hil.stack import free_port, running
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
-USERS = {"planner": "p-secret", "driver": "d-secret", "tracker": "t-secret", "operator": "o-secret"}
+USERS = {
+    "planner": "p-secret",
+    "driver": "d-secret",
+    "tracker": "t-secret",
+    "operator": "o-secret",
+    "bridge": "b-secret",
+}
 
 
 @pytest.fixture
@@ -43,6 +49,29 @@ def test_only_the_planner_may_command_the_arm(router: str) -> None:
         time.sleep(0.5)
         assert received[messages.THROW_KEY] == [b"planner"]
         assert sorted(received[messages.DRIVER_STATUS_KEY]) == [b"operator", b"planner", b"tracker"]
+    finally:
+        for session in sessions.values():
+            session.close()
+
+
+def test_only_the_driver_may_command_a_real_robot(router: str) -> None:
+    from gpn_hil.drivers.baxter import baxter_keys
+
+    keys = (baxter_keys("right")["command"], baxter_keys("right")["gripper"])
+    keys += ("joint_trajectory_controller/joint_trajectory", "gripper_controller/commands")
+    sessions = {user: open_session([router], user=user, password=USERS[user]) for user in USERS}
+    try:
+        received: dict[str, list[bytes]] = {key: [] for key in keys}
+        for key, values in received.items():
+            sessions["bridge"].declare_subscriber(
+                key, lambda s, values=values: values.append(s.payload.to_bytes())
+            )
+        time.sleep(0.5)
+        for user in ("operator", "tracker", "planner", "driver"):
+            for key in keys:
+                sessions[user].put(key, user.encode())
+        time.sleep(0.5)
+        assert all(values == [b"driver"] for values in received.values()), received
     finally:
         for session in sessions.values():
             session.close()

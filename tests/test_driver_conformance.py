@@ -17,11 +17,11 @@ def test_emulator_driver_conforms(model) -> None:
     assert isinstance(throw, RetimedThrow)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with (
-        running("robot_emulator.daemon", "--listen", endpoint) as driver,
+        running("gpn_hil.drivers.daemon", "--listen", endpoint) as driver,
         open_session(connect=[endpoint]) as session,
     ):
         passed = check_driver(session, (throw.trajectory, throw.release_time), model)
-    assert len(passed) == 15, passed
+    assert len(passed) == 17, passed
     assert any("watchdog" in line for line in passed)
     # Every refusal was logged by the driver with its reason, and the driver went on.
     assert sum("refused" in line for line in driver.log) >= 10

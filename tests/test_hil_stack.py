@@ -100,7 +100,7 @@ def test_killing_the_driver_mid_throw_is_reported_and_a_restart_recovers() -> No
         )
         with (
             pytest.raises(DaemonError, match="exited -9"),  # killed, on purpose
-            running("robot_emulator.daemon", *connect) as driver,  # real time: 2-3 s a throw
+            running("gpn_hil.drivers.daemon", *connect) as driver,  # real time: 2-3 s a throw
         ):
             time.sleep(1.0)
             done = {}
@@ -115,7 +115,7 @@ def test_killing_the_driver_mid_throw_is_reported_and_a_restart_recovers() -> No
             worker.join(timeout=30)
         result, attempts = done["result"]
         assert result["status"] == "miss" and attempts[-1]["outcome"] == DRIVER_LOST, attempts
-        with running("robot_emulator.daemon", *connect, "--fast"):
+        with running("gpn_hil.drivers.daemon", *connect, "--fast"):
             time.sleep(1.0)
             result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=1, timeout_s=60)
         assert result["status"] == "hit"

@@ -13,6 +13,10 @@ emulated frames are also streamed as a NatNet server (ports 1510/1511), so stand
 clients can read the emulator. Obstacles (they occlude cameras) come from `--obstacles FILE` and
 from world/obstacles. Once a second the daemon publishes its counters on tracking/status (JSON).
 
+A source that does not number throws (NatNet, a robot's own ground truth) gives events throw id
+0; the daemon then attributes them to the throw the arm driver last reported executing (its
+status on robot/status), which is the throw the planner is waiting for.
+
 Bad input — a payload that does not decode, ground truth with wrong lengths or NaN, invalid
 frames, malformed NatNet packets — is counted by reason, logged and dropped; the daemon keeps
 running. SIGINT/SIGTERM close the zenoh session and exit 0.
@@ -21,6 +25,7 @@ running. SIGINT/SIGTERM close the zenoh session and exit 0.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import queue
@@ -96,6 +101,10 @@ class TrackerDaemon:
                 multicast=args.natnet_multicast,
                 labels={args.ball_marker_id: BALL_LABEL},
             )
+        self._driver_throw = 0
+        self._status_subscriber = session.declare_subscriber(
+            messages.DRIVER_STATUS_KEY, self._on_driver_status
+        )
         self.frames_out = session.declare_publisher(messages.FRAMES_KEY)
         self.landing_out = session.declare_publisher(messages.LANDING_KEY)
         self.status_out = session.declare_publisher(messages.TRACKER_STATUS_KEY)
@@ -105,6 +114,20 @@ class TrackerDaemon:
     def _count(self, reason: str, detail: str) -> None:
         self.errors[reason] += 1
         logger.warning("dropped %s: %s [%d so far]", reason, detail, self.errors[reason])
+
+    def _on_driver_status(self, sample) -> None:
+        try:
+            msg = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus")
+        except messages.MessageError as exc:
+            self._count("bad driver status", str(exc))
+            return
+        self._driver_throw = int(msg.throw_id)
+
+    def _attributed(self, event):
+        """The event with the driver's throw id when its source numbers none."""
+        if event.throw_id == 0 and self._driver_throw:
+            return dataclasses.replace(event, throw_id=self._driver_throw)
+        return event
 
     def on_truth(self, payload: bytes) -> None:
         """A batch of ground truth: film whatever frames it completes."""
@@ -137,6 +160,14 @@ class TrackerDaemon:
         frames = self.mocap.capture(truth, after=self._last_frame_time)
         if frames:
             self._last_frame_time = max(f.capture_time for f in frames)
+        # A source that never changes its throw id (a robot's own ground truth) streams for
+        # hours: keep only the batches the next frames can still fall in.
+        keep = [
+            i for i, t in enumerate(self._truth["times"]) if t[-1] >= self._last_frame_time - 0.5
+        ]
+        if len(keep) < len(self._truth["times"]):
+            first = keep[0] if keep else len(self._truth["times"]) - 1
+            self._truth = {k: v[first:] for k, v in self._truth.items()}
         for frame in frames:
             self.handle_frame(frame)
 
@@ -163,7 +194,7 @@ class TrackerDaemon:
             self.frames_out.put(messages.encode(frame_to_msg(frame)))
             self.frames_published += 1
         self._last_frame_wall = time.monotonic()
-        for event in events:
+        for event in map(self._attributed, events):
             self.landing_out.put(messages.encode(landing_to_msg(event)))
             self.events_published += 1
             if event.final:
@@ -198,6 +229,7 @@ class TrackerDaemon:
             if event is not None:
                 from gpn_hil.interface.landing import landing_to_msg
 
+                event = self._attributed(event)
                 self.landing_out.put(messages.encode(landing_to_msg(event)))
                 self.events_published += 1
                 logger.info("throw %d: no landing observed", event.throw_id)
@@ -220,6 +252,7 @@ class TrackerDaemon:
         }
 
     def close(self) -> None:
+        self._status_subscriber.undeclare()
         for closable in (self.mocap, self.natnet_server, self.natnet_client):
             if closable is not None:
                 closable.close()

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
+from gpn_hil.baxter import BaxterModel, JointLimits
 from gpn_hil.config import RIGHT_ARM_JOINTS
 from gpn_hil.interface.messages import header, message_type, seconds
 from gpn_hil.trajectory import JointTrajectory
@@ -87,6 +87,8 @@ class ArmDriver(ABC):
     def __init__(self, model: BaxterModel) -> None:
         self.model = model
         self.joint_names: tuple[str, ...] = RIGHT_ARM_JOINTS
+        # What commands are checked against; a backend may narrow them from its config.
+        self.limits: JointLimits = model.limits
 
     @abstractmethod
     def connect(self) -> None:
@@ -107,6 +109,11 @@ class ArmDriver(ABC):
     def stop(self) -> None:
         """Stop at once and hold position (e-stop)."""
 
+    def home(self, monitor: Monitor) -> ExecutionReport:
+        """Drive to the start pose, asking `monitor` at the control rate; a backend whose arm
+        is always back at the start pose after a throw (the emulator) has nothing to do."""
+        return ExecutionReport(COMPLETED)
+
     def set_obstacles(self, boxes: tuple) -> bool:
         """Place obstacles in the arm's world; False if the backend has no world to place
         them in (a real arm: the obstacles are physical)."""
@@ -123,7 +130,7 @@ class ArmDriver(ABC):
 
 def validate_throw(
     msg,
-    model: BaxterModel,
+    limits: JointLimits,
     present: np.ndarray,
     settings: SafetySettings,
     now: float | None = None,
@@ -133,7 +140,7 @@ def validate_throw(
 
     Args:
         msg: gpn_hil_msgs/msg/ThrowCommand.
-        model: joint limits.
+        limits: the driver's joint limits (`ArmDriver.limits`).
         present: (7,) the arm's present joint positions, rad.
         settings: `SafetySettings`.
         now: the driver's clock (time.time()) for the staleness check.
@@ -172,7 +179,6 @@ def validate_throw(
         raise CommandRejectedError(f"point {bad} contains NaN or infinite values")
     if abs(times[0]) > 1e-9 or (np.diff(times) <= 0).any():
         raise CommandRejectedError("time_from_start must start at 0 and strictly increase")
-    limits = model.limits
     for name, values, low, high in (
         ("position", positions, limits.lower, limits.upper),
         ("velocity", velocities, -limits.velocity, limits.velocity),

@@ -13,7 +13,8 @@ bad command refused with its reason while nothing moves (malformed bytes, wrong 
 wrong length, non-monotonic time, out-of-limit position and velocity, start jump, stale stamp,
 release outside the trajectory); a valid throw executed to "completed" and back to idle; the
 watchdog stopping a throw whose planner falls silent; e-stop stopping a throw at once, refusing
-commands while engaged, and clearing. Each failed check raises `ConformanceError` naming it.
+commands while engaged, and clearing; after each stop, robot/right_arm/home bringing the arm back
+to the start pose. Each failed check raises `ConformanceError` naming it.
 """
 
 from __future__ import annotations
@@ -186,6 +187,23 @@ def check_driver(session, test_throw: tuple[JointTrajectory, float], model=None)
             _require(moved < 1e-3, f"refuses {name}", f"the arm moved {moved:.4f} rad")
             passed.append(f"refuses {name}: {probe.latest().reason}")
 
+        start_pose = trajectory.positions[0]
+
+        def home(when: str) -> str:
+            """A stopped real arm stays where it stopped: robot/right_arm/home brings it back."""
+            check = f"home {when}"
+            _require(_wait(lambda: probe.latest().state == "idle", 3.0), check, "not idle")
+            session.put(
+                messages.HOME_KEY, messages.encode(messages.message_type("std_msgs/msg/Empty")())
+            )
+
+            def at_start() -> bool:
+                away = np.abs(np.asarray(probe.states[-1][1].position) - start_pose).max()
+                return away < 0.02 and probe.latest().state == "idle"
+
+            _require(_wait(at_start, 20.0), check, "the arm is not back at the start pose")
+            return f"{check}: back at the start pose, idle"
+
         # -- a valid throw -------------------------------------------------------------------------
         probe.results.clear()
         msg = command()
@@ -224,6 +242,7 @@ def check_driver(session, test_throw: tuple[JointTrajectory, float], model=None)
             f"{result.outcome} {result.reason}",
         )
         passed.append(f"watchdog: {result.reason}")
+        passed.append(home("after the watchdog stop"))
 
         # -- e-stop --------------------------------------------------------------------------------
         _require(_wait(lambda: probe.latest().state == "idle", 3.0), "e-stop", "not idle before")
@@ -250,6 +269,7 @@ def check_driver(session, test_throw: tuple[JointTrajectory, float], model=None)
         session.put(messages.ESTOP_KEY, messages.encode(estop(data=False)))
         _require(_wait(lambda: probe.latest().state == "idle", 2.0), "e-stop", "not cleared")
         passed.append("e-stop: stops the throw, refuses commands while engaged, clears")
+        passed.append(home("after the e-stop"))
     finally:
         probe.close()
     return passed

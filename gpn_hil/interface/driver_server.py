@@ -8,6 +8,9 @@ result per accepted throw. It owns the state machine:
       ▲                        │ e-stop (any time)
       └──e-stop cleared── estop ◀┘            fault: the backend reports one; no command runs
 
+On robot/right_arm/home (std_msgs/Empty) an idle driver drives the arm to the start pose, where
+every throw starts (after a stopped throw a real arm is left where it stopped).
+
 A command is accepted only when idle and after every check of `validate_throw`; a refused
 command changes nothing and its reason goes out in the status (`reason`, `rejected` count).
 Mid-throw, the arm holds its position at once on e-stop, or when the planner's heartbeat has been
@@ -81,6 +84,7 @@ class DriverServer:
             session.declare_subscriber(
                 messages.OBSTACLES_KEY, lambda s: self._inbox.put(("obstacles", s))
             ),
+            session.declare_subscriber(messages.HOME_KEY, lambda s: self._inbox.put(("home", s))),
             session.declare_subscriber(messages.ESTOP_KEY, self._on_estop),
             session.declare_subscriber(messages.HEARTBEAT_KEY, self._on_heartbeat),
         ]
@@ -182,6 +186,8 @@ class DriverServer:
         payload = sample.payload.to_bytes()
         if kind == "obstacles":
             self._handle_obstacles(payload)
+        elif kind == "home":
+            self._handle_home(payload)
         else:
             self._handle_throw(payload)
 
@@ -203,6 +209,24 @@ class DriverServer:
             "placed" if placed else "noted",
         )
 
+    def _handle_home(self, payload: bytes) -> None:
+        try:
+            messages.decode(payload, "std_msgs/msg/Empty")
+        except messages.MessageError as exc:
+            self._refuse(f"bad home command: {exc}")
+            return
+        if self.state != IDLE:
+            self._refuse(f"home refused: the driver is {self.state} ({self.reason})")
+            return
+        self._set(EXECUTING, "driving to the start pose")
+        # Only the e-stop can stop a homing move: no planner sends heartbeats for it.
+        report = self.driver.home(lambda t, q, qd: not self._estop.is_set())
+        logger.info("home: %s %s", report.outcome, report.reason)
+        if self._estop.is_set():
+            self._set(ESTOP, "e-stop engaged")
+        else:
+            self._set(IDLE, f"home: {report.outcome} {report.reason}".strip())
+
     def _handle_throw(self, payload: bytes) -> None:
         try:
             msg = messages.decode(payload, "gpn_hil_msgs/msg/ThrowCommand")
@@ -216,7 +240,7 @@ class DriverServer:
             return
         _, present, _ = self.driver.joint_state()
         try:
-            trajectory, release = validate_throw(msg, self.driver.model, present, self.settings)
+            trajectory, release = validate_throw(msg, self.driver.limits, present, self.settings)
         except CommandRejectedError as exc:
             self._refuse(f"throw {msg.throw_id} refused: {exc}")
             return

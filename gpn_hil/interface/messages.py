@@ -38,6 +38,7 @@ THROW_KEY = "robot/right_arm/throw"  # gpn_hil_msgs/msg/ThrowCommand, planner �
 JOINT_STATES_KEY = "robot/joint_states"  # sensor_msgs/msg/JointState, driver → all, ≥ 100 Hz
 DRIVER_STATUS_KEY = "robot/status"  # gpn_hil_msgs/msg/DriverStatus, driver → all, 10 Hz
 EXECUTION_KEY = "robot/execution"  # gpn_hil_msgs/msg/ExecutionResult, driver → planner
+HOME_KEY = "robot/right_arm/home"  # std_msgs/msg/Empty, planner user → driver: drive to the start
 ESTOP_KEY = "robot/estop"  # std_msgs/msg/Bool (true: stop now, false: clear), anyone → driver
 HEARTBEAT_KEY = "planner/heartbeat"  # std_msgs/msg/Header, planner → driver, 20 Hz in a throw
 REQUESTS_KEY = "planner/requests"  # JSON throw request, operator → planner
@@ -59,6 +60,7 @@ KEY_TYPES = {
     JOINT_STATES_KEY: "sensor_msgs/msg/JointState",
     DRIVER_STATUS_KEY: "gpn_hil_msgs/msg/DriverStatus",
     EXECUTION_KEY: "gpn_hil_msgs/msg/ExecutionResult",
+    HOME_KEY: "std_msgs/msg/Empty",
     ESTOP_KEY: "std_msgs/msg/Bool",
     HEARTBEAT_KEY: "std_msgs/msg/Header",
     GROUND_TRUTH_KEY: "gpn_hil_msgs/msg/BallGroundTruth",

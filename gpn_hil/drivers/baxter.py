@@ -1,0 +1,190 @@
+"""Baxter (ROS 1, through zenoh-bridge-ros1) as an `ArmDriver` backend.
+
+While a throw runs, the driver streams `baxter_core_msgs/JointCommand` for the limb at
+`rate_hz` (100–800 Hz) in the configured mode: POSITION and RAW_POSITION send the trajectory's
+positions, VELOCITY its velocities plus `velocity_gain` × the position error. At connect it sets
+the limb's command timeout (`/robot/limb/<limb>/joint_command_timeout`, std_msgs/Float64): when
+commands stop for that long, Baxter holds its position on its own. At the release instant it
+opens the gripper with `baxter_core_msgs/EndEffectorCommand` (command "go", position 100, as
+baxter_interface's Gripper.open does), and it reads `/robot/joint_states`.
+
+Every message is ROS 1-serialised on the key zenoh-bridge-ros1 gives the topic
+(`gpn_hil.interface.ros1`). The bring-up on a real robot is in docs/real_arms.md.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpn_hil.baxter import BaxterModel
+from gpn_hil.config import RIGHT_ARM_JOINTS
+from gpn_hil.drivers.configs import ConfigError
+from gpn_hil.drivers.joint_feed import JointFeed
+from gpn_hil.drivers.ros_arm import RosArmDriver
+from gpn_hil.interface import ros1
+from gpn_hil.interface.messages import MessageError
+from gpn_hil.trajectory import JointTrajectory
+
+logger = logging.getLogger(__name__)
+
+JOINT_STATES_TOPIC = "/robot/joint_states"
+# Every joint Baxter reports on /robot/joint_states (its URDF's movable joints).
+BAXTER_JOINTS = (
+    "head_nod",
+    "head_pan",
+    *(
+        f"{side}_{joint}"
+        for side in ("left", "right")
+        for joint in ("e0", "e1", "s0", "s1", "w0", "w1", "w2")
+    ),
+    "torso_t0",
+    "l_gripper_l_finger_joint",
+    "l_gripper_r_finger_joint",
+    "r_gripper_l_finger_joint",
+    "r_gripper_r_finger_joint",
+)
+
+
+@dataclass(frozen=True)
+class BaxterConfig:
+    """How the Baxter backend talks to the robot.
+
+    Attributes:
+        limb: 'right' (the planner plans the right arm).
+        mode: 'POSITION', 'VELOCITY' or 'RAW_POSITION' (JointCommand modes).
+        rate_hz: JointCommand rate while a trajectory runs, 100–800 Hz.
+        command_timeout_s: Baxter holds position when commands stop this long (its default 0.2).
+        velocity_gain: 1/s, position-error feedback added in VELOCITY mode.
+        gripper_id: the gripper's hardware id (EndEffectorState.id on
+            /robot/end_effector/<limb>_gripper/state; 65538 for the electric gripper).
+        state_timeout_s: joint states silent this long are a fault (Baxter sends 100 Hz).
+        startup_timeout_s: how long connecting waits for the first joint states.
+        return_speed: share of the limits used to drive home after a throw.
+    """
+
+    limb: str = "right"
+    mode: str = "POSITION"
+    rate_hz: float = 100.0
+    command_timeout_s: float = 0.2
+    velocity_gain: float = 5.0
+    gripper_id: int = 65538
+    state_timeout_s: float = 0.1
+    startup_timeout_s: float = 3.0
+    return_speed: float = 0.5
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.limb != "right":
+            problems.append(
+                f"limb must be 'right' (the planner plans the right arm), got {self.limb!r}"
+            )
+        if self.mode not in ros1.MODES:
+            problems.append(f"mode must be one of {sorted(ros1.MODES)}, got {self.mode!r}")
+        if not 100 <= self.rate_hz <= 800:
+            problems.append(f"rate_hz must be within 100–800 Hz, got {self.rate_hz}")
+        for name in ("command_timeout_s", "state_timeout_s", "startup_timeout_s", "velocity_gain"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.return_speed <= 1:
+            problems.append(f"return_speed must be in (0, 1], got {self.return_speed}")
+        if problems:
+            raise ConfigError("; ".join(problems))
+
+
+def baxter_keys(limb: str) -> dict[str, str]:
+    """The zenoh keys (as zenoh-bridge-ros1 maps them) of the topics the driver uses."""
+    return {
+        "command": ros1.ros1_key(f"/robot/limb/{limb}/joint_command", ros1.JOINT_COMMAND),
+        "timeout": ros1.ros1_key(f"/robot/limb/{limb}/joint_command_timeout", ros1.FLOAT64),
+        "gripper": ros1.ros1_key(
+            f"/robot/end_effector/{limb}_gripper/command", ros1.END_EFFECTOR_COMMAND
+        ),
+        "states": ros1.ros1_key(JOINT_STATES_TOPIC, ros1.JOINT_STATE),
+    }
+
+
+class BaxterDriver(RosArmDriver):
+    """Baxter's right arm through zenoh-bridge-ros1 (module docstring).
+
+    Args:
+        model: the Baxter model.
+        session: an open zenoh session reaching the bridge.
+        config: `BaxterConfig`.
+    """
+
+    backend = "baxter"
+
+    def __init__(self, model: BaxterModel, session, config: BaxterConfig | None = None) -> None:
+        self.config = config or BaxterConfig()
+        arm = tuple(f"{self.config.limb}_{name.split('_', 1)[1]}" for name in RIGHT_ARM_JOINTS)
+        super().__init__(
+            model,
+            session,
+            JointFeed(arm, self.config.state_timeout_s, expected=BAXTER_JOINTS),
+            self.config.rate_hz,
+            self.config.return_speed,
+            self.config.startup_timeout_s,
+        )
+        self.keys = baxter_keys(self.config.limb)
+        self._mode = ros1.MODES[self.config.mode]
+        self._sequence = 0
+
+    def _declare(self) -> None:
+        self._command = self.session.declare_publisher(self.keys["command"])
+        self._gripper_out = self.session.declare_publisher(self.keys["gripper"])
+        timeout = self.session.declare_publisher(self.keys["timeout"])
+        self._declared += [
+            self._command,
+            self._gripper_out,
+            timeout,
+            self.session.declare_subscriber(self.keys["states"], self._on_states),
+        ]
+        float64 = ros1.message_type(ros1.FLOAT64)
+        timeout.put(ros1.encode(float64(data=float(self.config.command_timeout_s))))
+
+    def _on_states(self, sample) -> None:
+        try:
+            msg = ros1.decode(sample.payload.to_bytes(), ros1.JOINT_STATE)
+        except MessageError as exc:
+            self.bad_messages += 1
+            logger.warning("bad joint states from the robot: %s", exc)
+            return
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.feed.update(stamp, msg.name, msg.position, msg.velocity)
+
+    def _send(self, mode: int, values: np.ndarray) -> None:
+        msg = ros1.message_type(ros1.JOINT_COMMAND)(
+            mode=mode,
+            command=np.ascontiguousarray(values, np.float64),
+            names=list(self.feed.arm_joints),
+        )
+        self._command.put(ros1.encode(msg))
+
+    def _begin(self, trajectory: JointTrajectory) -> float:
+        return time.time()
+
+    def _tick(self, trajectory: JointTrajectory, t: float, q: np.ndarray) -> None:
+        q_ref, qd_ref = (x[0] for x in trajectory.interpolate(np.array([t]))[:2])
+        if self._mode == ros1.VELOCITY_MODE:
+            self._send(self._mode, qd_ref + self.config.velocity_gain * (q_ref - q))
+        else:
+            self._send(self._mode, q_ref)
+
+    def _hold(self, q: np.ndarray) -> None:
+        self._send(ros1.POSITION_MODE, q)
+
+    def _gripper(self, open_: bool) -> None:
+        self._sequence += 1
+        msg = ros1.message_type(ros1.END_EFFECTOR_COMMAND)(
+            id=self.config.gripper_id,
+            command="go",
+            args=json.dumps({"position": 100.0 if open_ else 0.0}),
+            sender="gpn-hil",
+            sequence=self._sequence,
+        )
+        self._gripper_out.put(ros1.encode(msg))

@@ -1,0 +1,214 @@
+"""What the real-arm backends share: watching the robot's joint states, refusing a robot that
+disagrees with the config, running a throw against the monitor, releasing on time, driving home.
+
+A backend says how to put things on its wire (`_begin`, `_tick`, `_hold`, `_gripper`); this
+class runs the loop at `loop_hz`:
+
+- before anything is sent, and at every tick, the joint states must be usable (`JointFeed`); on
+  a fault the loop stops sending at once and reports it. Nothing is sent again until the
+  states recover (the server refuses throws while `fault()` is set). The robot itself then holds
+  (Baxter after its command timeout; a joint_trajectory_controller at the end of the validated
+  trajectory it was given).
+- the monitor (e-stop, watchdog) is asked at every tick with the measured state; when it says
+  stop, the arm is told to hold where it is.
+- the gripper opens at the release instant itself: the loop sleeps to that instant rather than
+  rounding it to a tick (a 10 ms error would move the landing by about 3 cm).
+- after a completed throw the arm drives back to the start pose (ruckig, at `return_speed` of
+  the limits), where the next throw starts, and the gripper closes (the operator hands it a
+  ball; the emulated robots take a new one).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from abc import abstractmethod
+
+import numpy as np
+
+from gpn_hil.baxter import BaxterModel
+from gpn_hil.drivers.description import limit_disagreements
+from gpn_hil.drivers.joint_feed import JointFeed
+from gpn_hil.interface.arm import COMPLETED, STOPPED, ArmDriver, ExecutionReport, Monitor
+from gpn_hil.retiming import RetimingRefusedError, move_to
+from gpn_hil.trajectory import JointTrajectory
+
+logger = logging.getLogger(__name__)
+
+AT_START_RAD = 0.02  # how close to the start pose homing must end
+
+
+class RobotDisagreesError(ConnectionError):
+    """The robot reports joints or limits that differ from the driver's config."""
+
+
+class RosArmDriver(ArmDriver):
+    """A real arm behind a ROS bridge on zenoh (see the module docstring).
+
+    Args:
+        model: the Baxter model (start pose; limits unless the backend overrides them).
+        session: an open zenoh session that reaches the bridge.
+        feed: the joint-state watcher the backend's subscriber updates.
+        loop_hz: ticks per second of a throw's loop.
+        return_speed: share of the limits the drive home uses.
+        startup_timeout_s: how long `connect` waits for usable joint states.
+    """
+
+    def __init__(
+        self,
+        model: BaxterModel,
+        session,
+        feed: JointFeed,
+        loop_hz: float,
+        return_speed: float,
+        startup_timeout_s: float,
+    ) -> None:
+        super().__init__(model)
+        self.session = session
+        self.feed = feed
+        self.period = 1.0 / loop_hz
+        self.return_speed = return_speed
+        self.startup_timeout_s = startup_timeout_s
+        self.bad_messages = 0
+        self._stop = threading.Event()
+        self._declared: list = []
+
+    # -- what a backend provides ---------------------------------------------------------------
+
+    @abstractmethod
+    def _declare(self) -> None:
+        """Declare the backend's publishers and subscribers (into `self._declared`)."""
+
+    @abstractmethod
+    def _begin(self, trajectory: JointTrajectory) -> float:
+        """Start a trajectory; returns the time.time() at which its t = 0 falls."""
+
+    @abstractmethod
+    def _tick(self, trajectory: JointTrajectory, t: float, q: np.ndarray) -> None:
+        """Called every tick at trajectory time `t` with the measured positions `q`."""
+
+    @abstractmethod
+    def _hold(self, q: np.ndarray) -> None:
+        """Tell the arm to hold at `q` now."""
+
+    @abstractmethod
+    def _gripper(self, open_: bool) -> None:
+        """Open (release the ball) or close the gripper."""
+
+    def _description(self) -> str | None:
+        """The robot's URDF, if the backend is configured to check it (None: no check)."""
+        return None
+
+    # -- ArmDriver -----------------------------------------------------------------------------
+
+    def connect(self) -> None:
+        self._declare()
+        fault = self.feed.wait(self.startup_timeout_s)
+        if fault is not None:
+            names = fault.startswith("unexpected joint names")
+            raise (RobotDisagreesError if names else ConnectionError)(f"{self.backend}: {fault}")
+        urdf = self._description()
+        if urdf is not None:
+            problems = limit_disagreements(
+                urdf,
+                self.feed.arm_joints,
+                self.limits.lower,
+                self.limits.upper,
+                self.limits.velocity,
+            )
+            if problems:
+                raise RobotDisagreesError(
+                    f"{self.backend}: the robot's limits disagree with the config: "
+                    + "; ".join(problems)
+                )
+        _, q, _ = self.feed.latest()
+        outside = (q < self.limits.lower - 1e-3) | (q > self.limits.upper + 1e-3)
+        if outside.any():
+            names = [self.feed.arm_joints[j] for j in np.flatnonzero(outside)]
+            raise RobotDisagreesError(
+                f"{self.backend}: the robot reports {names} outside the configured limits"
+            )
+
+    def joint_state(self) -> tuple[float, np.ndarray, np.ndarray]:
+        return self.feed.latest()
+
+    def fault(self) -> str | None:
+        return self.feed.fault()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def execute(
+        self, throw_id: int, trajectory: JointTrajectory, release_time: float, monitor: Monitor
+    ) -> ExecutionReport:
+        self._stop.clear()
+        report = self._run(trajectory, release_time, monitor)
+        if report.outcome != COMPLETED:
+            return report
+        home = self.home(monitor)
+        if home.outcome != COMPLETED:
+            return ExecutionReport(
+                home.outcome, f"driving home: {home.reason}", report.release_time
+            )
+        return report
+
+    def home(self, monitor: Monitor) -> ExecutionReport:
+        """Drive to the start pose from where the arm is, then close the gripper."""
+        self._stop.clear()
+        _, q, _ = self.feed.latest()
+        if np.abs(q - self.model.start_pose).max() > AT_START_RAD / 2:
+            try:
+                move = move_to(self.model, q, self.model.start_pose, self.period, self.return_speed)
+            except RetimingRefusedError as exc:
+                return ExecutionReport(STOPPED, f"no move home: {exc}")
+            report = self._run(move, None, monitor)
+            if report.outcome != COMPLETED:
+                return report
+        self._gripper(False)
+        return ExecutionReport(COMPLETED)
+
+    def _run(
+        self, trajectory: JointTrajectory, release_time: float | None, monitor: Monitor
+    ) -> ExecutionReport:
+        """Execute one trajectory against the monitor (see the module docstring)."""
+        fault = self.feed.fault()
+        if fault is not None:
+            return ExecutionReport(STOPPED, f"robot fault: {fault}")
+        origin = self._begin(trajectory)
+        released: float | None = None
+        tick = 0
+        while True:
+            t = time.time() - origin
+            fault = self.feed.fault()
+            if fault is not None:
+                logger.error("robot fault mid-trajectory, nothing more is sent: %s", fault)
+                return ExecutionReport(STOPPED, f"robot fault: {fault}", released)
+            _, q, qd = self.feed.latest()
+            if self._stop.is_set() or not monitor(max(t, 0.0), q, qd):
+                self._hold(q)
+                return ExecutionReport(STOPPED, "stopped", released)
+            if t > trajectory.duration:
+                break
+            if t >= 0:
+                self._tick(trajectory, t, q)
+            tick += 1
+            wake = origin + tick * self.period
+            if release_time is not None and released is None and release_time < wake - origin:
+                # The release falls before the next tick: sleep to it exactly.
+                delay = origin + release_time - time.time()
+                if delay > 0:
+                    time.sleep(delay)
+                self._gripper(True)
+                released = time.time() - origin
+                logger.info("released at %.4f s (planned %.4f s)", released, release_time)
+            delay = wake - time.time()
+            if delay > 0:
+                time.sleep(delay)
+        self._hold(trajectory.positions[-1])
+        return ExecutionReport(COMPLETED, "", released)
+
+    def close(self) -> None:
+        for entity in self._declared:
+            entity.undeclare()
+        self._declared = []

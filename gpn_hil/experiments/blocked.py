@@ -1,0 +1,212 @@
+"""Experiment 4 (paper IV.E, Fig. 6): a target every repertoire throw is blocked from.
+
+The setup is searched for, not placed by hand: grid targets in a seeded order, and random walls
+between robot and target (`wall_between`), until one is found where at least 10 repertoire
+throws land within τ of the target and python-fcl finds every one of them (of those free without
+the wall) sending the ball into the wall (a wall the arm itself hits would make the question
+moot). Those repertoire throws are then all executed with the wall,
+to confirm QD lookup has nothing. The search never looks at a generative model.
+
+Then the GPN is sampled `blocked_samples` times (the paper: ten), the throws executed with the
+wall, and counted: how many avoid the wall and land within τ (the paper: 3 of 10). The same for
+flow matching, and for both under the planner's protocol.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from gpn_hil.experiments.context import Context
+from gpn_hil.experiments.execution import Outcomes
+from gpn_hil.experiments.protocols import PROTOCOLS, RAW
+from gpn_hil.experiments.report import Claim, save_figure
+from gpn_hil.experiments.wall import place_wall
+from gpn_hil.obstacles import (
+    BoxObstacle,
+    robot_keep_out,
+)
+
+MIN_REPERTOIRE_THROWS = 10
+WALLS_PER_TARGET = 12
+# Candidate walls: further out and taller than Experiment 3's, so that they can stop the balls
+# of a whole target without standing in the arm's swing.
+WALL_FRACTION, WALL_HEIGHT, WALL_WIDTH = (0.5, 0.8), (1.0, 2.0), (0.6, 1.5)
+PLANNER_ROUNDS = 3  # as `gpn_hil.planner.CandidatePlanner`
+
+
+def find_setup(ctx: Context) -> tuple[np.ndarray, BoxObstacle, np.ndarray] | None:
+    """(target, wall, indices of the repertoire throws within τ of it), or None if no grid
+    target and wall make every repertoire throw collide."""
+    tau = ctx.settings.blocked_tau
+    rng = np.random.default_rng([ctx.settings.seed, 4])
+    keep_out = robot_keep_out(ctx.model)
+    landed = np.isfinite(ctx.landing).all(axis=1)
+    for t in rng.permutation(len(ctx.targets)):
+        target = ctx.targets[t]
+        near = np.flatnonzero(landed & (np.linalg.norm(ctx.landing - target, axis=1) <= tau))
+        if len(near) < MIN_REPERTOIRE_THROWS or np.linalg.norm(target) < 1.0:
+            continue
+        open_field = ctx.executor.check(ctx.policies[near])
+        usable = near[open_field.executable & open_field.free]
+        if len(usable) < MIN_REPERTOIRE_THROWS:
+            continue
+        for _ in range(WALLS_PER_TARGET):
+            wall = place_wall(
+                target, rng, keep_out, fraction=WALL_FRACTION, width=WALL_WIDTH, height=WALL_HEIGHT
+            )
+            if wall is None:
+                continue
+            check = ctx.executor.check(ctx.policies[usable], (wall,))
+            # The wall must stop the balls in flight, not stand where the arm swings.
+            if ((check.collision == "ball-obstacle") & check.in_flight).all():
+                return target, wall, usable
+    return None
+
+
+def _executed(ctx: Context, stage: str, extra, policies_fn) -> Outcomes | None:
+    def compute() -> dict[str, np.ndarray]:
+        policies, obstacles = policies_fn()
+        if not len(policies):
+            return {"count": np.array(0)}
+        out = ctx.executor.execute(policies, obstacles, label=stage)
+        return {"count": np.array(len(policies)), **out.to_arrays("")}
+
+    arrays = ctx.cached(
+        stage, ctx.key("pool", "seed", "blocked_tau", "blocked_samples", extra=extra), compute
+    )
+    return Outcomes.from_arrays(arrays, "") if int(arrays["count"]) else None
+
+
+def run(ctx: Context) -> dict:
+    """Experiment 4; the numbers, the claims and the figures."""
+    s = ctx.settings
+    found = find_setup(ctx)
+    if found is None:
+        claim = Claim(
+            "a target exists where every repertoire throw collides with the obstacle",
+            "no grid target and random wall blocks every repertoire throw near it",
+            False,
+            "the repertoire's throws to each target are too varied for one wall to block all",
+        )
+        return {"setup": None, "figures": [], "claims": [claim.to_dict()]}
+    target, wall, near = found
+    obstacles = (wall,)
+    key = [target.tolist(), wall.center]
+    repertoire = _executed(ctx, "blocked-qd", key, lambda: (ctx.policies[near], obstacles))
+    errors = repertoire.errors(np.broadcast_to(target, repertoire.landing.shape))
+    qd_hits = int((repertoire.clean & (errors <= s.blocked_tau)).sum())
+    results: dict = {
+        "setup": {"target": target.tolist(), "wall": ctx.obstacle_note(obstacles)[0]},
+        "tau_m": s.blocked_tau,
+        "repertoire_throws": len(near),
+        "repertoire_hits": qd_hits,
+        "repertoire_collided": int(repertoire.collided.sum()),
+        "methods": {},
+    }
+    flights = {}
+    for method in ("GPN", "flow"):
+        for protocol in PROTOCOLS:
+
+            def policies_fn(method=method, protocol=protocol):
+                if protocol == RAW:
+                    return ctx.draw(method, target[None], s.blocked_samples, 40)[0], obstacles
+                # The live planner's rounds: it samples up to 3 pools before giving up.
+                pool = ctx.draw(method, target[None], s.pool * PLANNER_ROUNDS, 40)[0]
+                return ctx.planner_pick(pool, target, s.blocked_samples, obstacles), obstacles
+
+            out = _executed(
+                ctx, f"blocked-{method}-{protocol}", [*key, method, protocol], policies_fn
+            )
+            if out is None:
+                results["methods"][f"{method}, {protocol}"] = {"thrown": 0, "hits": 0, "avoided": 0}
+                continue
+            errors = out.errors(np.broadcast_to(target, out.landing.shape))
+            hit = out.clean & (errors <= s.blocked_tau)
+            results["methods"][f"{method}, {protocol}"] = {
+                "thrown": len(hit),
+                "avoided": int((out.executed & ~out.collided).sum()),
+                "hits": int(hit.sum()),
+                "errors_m": errors.tolist(),
+            }
+            avoided = out.executed & ~out.collided
+            flights[f"{method}, {protocol}"] = (out.waypoints[avoided], hit[avoided])
+    results["figures"] = [figure(ctx, target, wall, repertoire, flights)]
+    results["claims"] = [c.to_dict() for c in claims(ctx, results)]
+    return results
+
+
+def claims(ctx: Context, results: dict) -> list[Claim]:
+    n = ctx.settings.blocked_samples
+    gpn = results["methods"]["GPN, raw"]
+    rows = [
+        Claim(
+            "every repertoire throw to the target collides with the obstacle",
+            f"{results['repertoire_throws']} repertoire throws land within "
+            f"{results['tau_m']:g} m; fcl: all collide; executed with the wall: "
+            f"{results['repertoire_hits']} hit, {results['repertoire_collided']} collided",
+            results["repertoire_hits"] == 0,
+        ),
+        Claim(
+            f"of {n} GPN samples, 3 avoid the obstacle and land within τ",
+            f"GPN: {gpn['hits']} of {gpn['thrown']} hit ({gpn['avoided']} avoided the wall)",
+            gpn["hits"] >= 1,
+            "the GPN's samples for this target land "
+            f"{_median_error(gpn):.2f} m from it (median): they clear the wall by not throwing "
+            "to the target at all",
+        ),
+    ]
+    for label, data in results["methods"].items():
+        if label != "GPN, raw":
+            rows.append(
+                Claim(
+                    f"(this stack) {label}",
+                    f"{data['hits']} of {data['thrown']} hit, {data['avoided']} avoided the wall",
+                    None,
+                )
+            )
+    return rows
+
+
+def _median_error(data: dict) -> float:
+    errors = [e for e in data.get("errors_m", []) if e is not None and np.isfinite(e)]
+    return float(np.median(errors)) if errors else float("nan")
+
+
+def figure(ctx, target, wall: BoxObstacle, repertoire: Outcomes, flights: dict) -> str:
+    """Fig. 6: flights that cleared the wall (the hits bold), top and side views."""
+    direction = target / np.linalg.norm(target)
+    fig, (top, side) = plt.subplots(1, 2, figsize=(11, 4.5))
+    corners = wall.footprint()
+    top.fill(corners[:, 0], corners[:, 1], color="0.5", label="wall")
+    along = float(np.dot(np.asarray(wall.center[:2]), direction))
+    side.add_patch(
+        plt.Rectangle((along - 0.03, 0), 0.06, 2 * wall.half_extents[2], color="0.5", label="wall")
+    )
+    for path in repertoire.waypoints[:30]:
+        top.plot(path[:, 0], path[:, 1], color="0.75", linewidth=0.6)
+        side.plot(path[:, :2] @ direction, path[:, 2], color="0.75", linewidth=0.6)
+    for (label, (paths, hits)), color in zip(flights.items(), ("b", "g", "c", "m"), strict=False):
+        for i, (path, hit) in enumerate(zip(paths, hits, strict=True)):
+            kwargs = {"label": f"{label} ({int(hits.sum())} hits)"} if i == 0 else {}
+            style = {"linewidth": 1.6 if hit else 0.7, "linestyle": "-" if hit else "--"}
+            top.plot(path[:, 0], path[:, 1], color=color, **style, **kwargs)
+            side.plot(path[:, :2] @ direction, path[:, 2], color=color, **style)
+    for ax in (top, side):
+        ax.plot(*(target if ax is top else (np.linalg.norm(target), 0)), "r*", markersize=12)
+    top.plot(0, 0, "k^", markersize=9)
+    top.set_aspect("equal")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    side.set_xlabel("distance towards the target (m)")
+    side.set_ylabel("height (m)")
+    top.legend(fontsize=7)
+    fig.suptitle(
+        "Experiment 4: grey, the repertoire's flights to the target (all blocked); colour, sampled "
+        "throws that cleared the wall (solid: hits, dashed: misses)",
+        fontsize=10,
+    )
+    return save_figure(fig, ctx.out / "fig6.png")

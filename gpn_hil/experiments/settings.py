@@ -1,0 +1,103 @@
+"""What the experiments run with: sizes, thresholds and seeds, checked before any work."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+
+
+class SettingsError(ValueError):
+    """Experiment parameters that cannot be run; the message says which and why."""
+
+
+@dataclass(frozen=True)
+class ExperimentSettings:
+    """Parameters of Experiments 1–4 (defaults: the paper's).
+
+    Attributes:
+        grid: targets per side of the square target grid (paper: 5).
+        throws: throws per target and method (paper: 10).
+        pool: candidates a planner samples per target before filtering (the live planner's 64).
+        noise_levels: σ of the QD-with-noise sweep, share of the normalised policy range.
+        ks: minimum hits k of SuccessesProportion(k, τ) (paper: 1…9).
+        taus: hit radii τ, m (paper: 0, 0.1, …, 1.0).
+        occlusion_rates: shares of the floor blocked (paper: 1 %…8 %).
+        maps: random obstacle maps per occlusion rate (paper: 1,000).
+        walls: random goal/wall positions of Experiment 3 (paper: 4).
+        wall_k, wall_tau: Experiment 3's SuccessesProportion(k, τ) (paper: 3, 0.2 m).
+        blocked_tau: Experiment 4's hit radius, m (a basket).
+        blocked_samples: GPN samples of Experiment 4 (paper: 10).
+        seed: seeds every draw.
+        workers: emulator processes.
+    """
+
+    grid: int = 5
+    throws: int = 10
+    pool: int = 64
+    noise_levels: tuple[float, ...] = (0.0, 0.005, 0.01, 0.02, 0.05, 0.1)
+    ks: tuple[int, ...] = tuple(range(1, 10))
+    taus: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(11))
+    occlusion_rates: tuple[float, ...] = tuple(round(0.01 * i, 2) for i in range(1, 9))
+    maps: int = 1000
+    walls: int = 4
+    wall_k: int = 3
+    wall_tau: float = 0.2
+    blocked_tau: float = 0.2
+    blocked_samples: int = 10
+    seed: int = 0
+    workers: int = 2
+
+    @classmethod
+    def quick(cls, **overrides) -> ExperimentSettings:
+        """A reduced run for the test suite (a 2×2 grid, 4 throws, 20 maps, 1 wall)."""
+        values = dict(
+            grid=2,
+            throws=4,
+            pool=8,
+            noise_levels=(0.0, 0.05),
+            ks=(1, 2, 3),
+            taus=(0.0, 0.2, 0.5),
+            occlusion_rates=(0.02, 0.08),
+            maps=20,
+            walls=1,
+            wall_k=1,
+            blocked_samples=4,
+        )
+        values.update(overrides)
+        return cls(**values)
+
+    def __post_init__(self) -> None:
+        problems = []
+        for name in ("grid", "throws", "pool", "maps", "walls", "blocked_samples", "workers"):
+            if getattr(self, name) < 1:
+                problems.append(f"{name} must be ≥ 1, got {getattr(self, name)}")
+        if self.pool < self.throws:
+            problems.append(f"pool ({self.pool}) must be ≥ throws ({self.throws})")
+        for k in (*self.ks, self.wall_k):
+            if not 1 <= k <= self.throws:
+                problems.append(f"k = {k} is impossible with {self.throws} throws per target")
+        for tau in (*self.taus, self.wall_tau, self.blocked_tau):
+            if not tau >= 0:
+                problems.append(f"τ must be ≥ 0 m, got {tau}")
+        for rate in self.occlusion_rates:
+            if not 0 <= rate < 1:
+                problems.append(f"occlusion rate must be in [0 %, 100 %), got {rate:.0%}")
+        for sigma in self.noise_levels:
+            if not sigma >= 0:
+                problems.append(f"noise level must be ≥ 0, got {sigma}")
+        if not (self.ks and self.taus and self.occlusion_rates and self.noise_levels):
+            problems.append("ks, taus, occlusion rates and noise levels must not be empty")
+        if problems:
+            raise SettingsError("; ".join(problems))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def key(self, *fields: str) -> str:
+        """A short digest of the named fields (all when none): what a cached stage depends on."""
+        data = self.to_dict()
+        chosen = {f: data[f] for f in fields} if fields else data
+        chosen.pop("workers", None)
+        return hashlib.sha256(json.dumps(chosen, sort_keys=True).encode()).hexdigest()[:16]

@@ -1,0 +1,480 @@
+"""The pybullet Baxter impersonating real robots on their own wire protocols.
+
+So that the real-arm drivers (`gpn_hil.drivers`) are tested end to end — planner → driver →
+"robot" → tracker → landing, over real zenoh — the emulator here speaks what the robot and its
+bridge speak, and nothing of the gpn-hil contract:
+
+- `EmulatedBaxter`, ROS 1 as zenoh-bridge-ros1 carries it (`gpn_hil.interface.ros1`): it
+  subscribes to `/robot/limb/right/joint_command` (baxter_core_msgs/JointCommand),
+  `.../joint_command_timeout` (std_msgs/Float64) and `/robot/end_effector/right_gripper/command`
+  (baxter_core_msgs/EndEffectorCommand), and publishes `/robot/joint_states` at 100 Hz with every
+  joint Baxter reports. POSITION and RAW_POSITION commands become joint-motor position targets,
+  with the velocity implied by the last two commands as feed-forward (Baxter's own controller
+  interpolates between commands; both modes are modelled alike); VELOCITY commands are
+  integrated. With no command for the command timeout (0.2 s unless set) the arm holds where it
+  is, as Baxter does. A gripper "go" to position ≥ 50 (or "release") lets go of the ball.
+- `EmulatedRos2ControlArm`, ROS 2 CDR as zenoh-bridge-ros2dds carries it: a
+  joint_trajectory_controller on `/joint_trajectory_controller/joint_trajectory` (a trajectory
+  replaces the current one, starts at its header stamp or at once when the stamp is 0, is
+  interpolated between points, and its last point is held; one with other joints is rejected),
+  a forward_command_controller for the gripper (`/gripper_controller/commands`, ≥ 0.5 opens),
+  `/joint_states` at 100 Hz, and the URDF on `/robot_description`, answered to zenoh queries as
+  the bridge answers for a transient-local topic.
+
+Both step the physics at 1 kHz paced to the wall clock, and publish the ball's true position
+for the tracker on emulator/ground_truth with throw id 0: like a real robot and mocap, they do
+not know the planner's throw ids (the tracker takes those from the driver's status). Closing
+the gripper at rest after a throw puts a new ball in it (the operator hands it one).
+
+Faults for tests, on `emulator/faults` (JSON {"joint_states": ...}): "normal", "silent" (stop
+publishing), "nan" (NaN positions), "renamed" (a wrong joint name).
+
+    python -m robot_emulator.wire_robots --robot baxter --listen tcp/127.0.0.1:7447
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import threading
+import time
+from abc import ABC, abstractmethod
+from pathlib import Path
+
+import numpy as np
+
+from gpn_hil.baxter import BaxterModel, source_urdf_path
+from gpn_hil.config import RIGHT_ARM_JOINTS
+from gpn_hil.interface import messages, ros1
+from gpn_hil.interface.bus import add_endpoint_arguments, open_session
+from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
+from gpn_hil.interface.messages import MessageError
+from gpn_hil.trajectory import JointTrajectory
+from robot_emulator.world import ArmRun, BaxterEmulator, EmulatorConfig
+
+logger = logging.getLogger(__name__)
+
+FAULTS_KEY = "emulator/faults"
+STATE_PERIOD_S = 0.01  # joint states at 100 Hz
+TRUTH_PERIOD_S = 0.01  # ground truth in 10 ms batches
+REST_SPEED = 0.05  # m/s: a landed ball slower than this is at rest
+MIN_COMMAND_GAP_S = 0.001  # closer commands give no velocity estimate (800 Hz is 1.25 ms)
+_FAULTS = ("normal", "silent", "nan", "renamed")
+
+
+class WireRobot(ABC):
+    """The physics loop, ground truth and fault injection every impersonation shares.
+
+    Args:
+        session: an open zenoh session.
+        model: the Baxter model.
+    """
+
+    def __init__(self, session, model: BaxterModel | None = None) -> None:
+        self.session = session
+        self.model = model or BaxterModel()
+        self.emulator = BaxterEmulator(EmulatorConfig(), self.model)
+        self.run = ArmRun(self.emulator, record=False)
+        self.lock = threading.Lock()
+        self.target_q = self.model.start_pose.copy()
+        self.target_qd = np.zeros(7)
+        self.fault = "normal"
+        self.ignored: dict[str, int] = {}
+        self._release = False
+        self._new_ball = False
+        self._running = threading.Event()
+        self._truth = session.declare_publisher(messages.GROUND_TRUTH_KEY)
+        self._declared = [session.declare_subscriber(FAULTS_KEY, self._on_fault)]
+        self._batch: dict[str, list] = {"times": [], "ball": [], "arm": [], "phase": []}
+
+    # -- what an impersonation provides --------------------------------------------------------
+
+    @abstractmethod
+    def control(self, now: float, q: np.ndarray, qd: np.ndarray) -> None:
+        """Update `target_q`/`target_qd` for this step (called with `lock` held)."""
+
+    @abstractmethod
+    def publish_states(self, now: float, q: np.ndarray, qd: np.ndarray) -> None:
+        """Put the joint states on the wire, as the robot does (`fault` applied)."""
+
+    # -- shared --------------------------------------------------------------------------------
+
+    def ignore(self, reason: str) -> None:
+        self.ignored[reason] = self.ignored.get(reason, 0) + 1
+        logger.warning("ignored: %s", reason)
+
+    def _on_fault(self, sample) -> None:
+        try:
+            fault = json.loads(sample.payload.to_bytes())["joint_states"]
+        except (ValueError, KeyError, TypeError):
+            self.ignore("bad fault request")
+            return
+        if fault not in _FAULTS:
+            self.ignore(f"unknown fault {fault!r}")
+            return
+        with self.lock:
+            self.fault = fault
+        logger.warning("joint-state fault: %s", fault)
+
+    def open_gripper(self) -> None:
+        with self.lock:
+            self._release = True
+
+    def close_gripper(self) -> None:
+        with self.lock:
+            # A new ball once the last one is down (or never left): the operator's hand.
+            if not self.run.held and self.run.landed_on != "nothing":
+                self._new_ball = True
+
+    def state_values(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.fault == "nan":
+            return np.full_like(q, np.nan), qd
+        return q, qd
+
+    def _phase(self) -> int:
+        if self.run.held:
+            return messages.BALL_HELD
+        speed = np.linalg.norm(self.emulator._ball_state[1])
+        if self.run.landed_on != "nothing" and speed < REST_SPEED:
+            return messages.BALL_AT_REST
+        return messages.BALL_FLYING
+
+    def _flush_truth(self) -> None:
+        batch = self._batch
+        if not batch["times"]:
+            return
+        msg = messages.message_type("gpn_hil_msgs/msg/BallGroundTruth")(
+            header=messages.header(float(batch["times"][0])),
+            throw_id=0,
+            times=np.array(batch["times"]),
+            ball_positions=np.array(batch["ball"], float).ravel(),
+            arm_positions=np.array(batch["arm"], float).ravel(),
+            phases=np.array(batch["phase"], np.uint8),
+        )
+        self._truth.put(messages.encode(msg))
+        for values in batch.values():
+            values.clear()
+
+    def serve(self, stop: threading.Event) -> None:
+        """Step the physics in real time until `stop` is set."""
+        start = time.time()
+        next_state = next_truth = start
+        while not stop.is_set():
+            now = time.time()
+            with self.lock:
+                if self._new_ball:
+                    self.run.new_ball()
+                    self._new_ball = False
+                q, qd = np.array(self.run.q), np.array(self.run.qd)
+                self.control(now, q, qd)
+                self.run.command(self.target_q, self.target_qd)
+                release, self._release = self._release and self.run.held, False
+            self.run.step(release=release)
+            q, qd = np.array(self.run.q), np.array(self.run.qd)
+            self._batch["times"].append(now)
+            self._batch["ball"].append(self.run.ball)
+            self._batch["arm"].append(q)
+            self._batch["phase"].append(self._phase())
+            if now >= next_truth:
+                self._flush_truth()
+                next_truth = now + TRUTH_PERIOD_S
+            if now >= next_state:
+                if self.fault != "silent":
+                    self.publish_states(now, q, qd)
+                next_state += STATE_PERIOD_S
+            lag = start + self.run.t - time.time()
+            if lag > 0:
+                time.sleep(lag)
+            elif lag < -0.05:  # fell behind (a loaded machine): do not try to catch up
+                start = time.time() - self.run.t
+        self._flush_truth()
+
+    def close(self) -> None:
+        for entity in self._declared:
+            entity.undeclare()
+        self._truth.undeclare()
+        self.emulator.close()
+
+
+class EmulatedBaxter(WireRobot):
+    """Baxter's right arm and gripper on ROS 1 through zenoh-bridge-ros1 (module docstring).
+
+    Args:
+        session, model: as `WireRobot`.
+        gripper_id: the right gripper's hardware id (commands for another id are ignored).
+    """
+
+    ARM = tuple(RIGHT_ARM_JOINTS)
+    # What Baxter's /robot/joint_states lists, in its order.
+    NAMES = (
+        "head_nod",
+        "head_pan",
+        *(f"left_{j}" for j in ("e0", "e1", "s0", "s1", "w0", "w1", "w2")),
+        *(f"right_{j}" for j in ("e0", "e1", "s0", "s1", "w0", "w1", "w2")),
+        "torso_t0",
+    )
+
+    def __init__(self, session, model: BaxterModel | None = None, gripper_id: int = 65538) -> None:
+        super().__init__(session, model)
+        from gpn_hil.drivers.baxter import baxter_keys
+
+        self.keys = baxter_keys("right")
+        self.gripper_id = gripper_id
+        self.command_timeout = 0.2
+        self._last: tuple[float, int, np.ndarray] | None = None  # received, mode, values
+        self._previous: tuple[float, np.ndarray] | None = None
+        self._holding = True
+        self._seq = 0
+        self._states = session.declare_publisher(self.keys["states"])
+        self._declared += [
+            self._states,
+            session.declare_subscriber(self.keys["command"], self._on_command),
+            session.declare_subscriber(self.keys["timeout"], self._on_timeout),
+            session.declare_subscriber(self.keys["gripper"], self._on_gripper),
+        ]
+
+    def _on_command(self, sample) -> None:
+        try:
+            msg = ros1.decode(sample.payload.to_bytes(), ros1.JOINT_COMMAND)
+        except MessageError as exc:
+            self.ignore(str(exc))
+            return
+        names = list(msg.names)
+        if sorted(names) != sorted(self.ARM) or len(msg.command) != len(names):
+            self.ignore(f"JointCommand for joints {names} with {len(msg.command)} values")
+            return
+        if msg.mode not in (ros1.POSITION_MODE, ros1.VELOCITY_MODE, ros1.RAW_POSITION_MODE):
+            self.ignore(f"JointCommand mode {msg.mode}")
+            return
+        values = np.array([msg.command[names.index(n)] for n in self.ARM], float)
+        if not np.isfinite(values).all():
+            self.ignore("JointCommand with NaN")
+            return
+        now = time.time()
+        with self.lock:
+            if self._last is not None and self._last[1] == msg.mode:
+                self._previous = (self._last[0], self._last[2])
+            else:
+                self._previous = None
+            self._last = (now, int(msg.mode), values)
+            self._holding = False
+
+    def _on_timeout(self, sample) -> None:
+        try:
+            value = ros1.decode(sample.payload.to_bytes(), ros1.FLOAT64).data
+        except MessageError as exc:
+            self.ignore(str(exc))
+            return
+        if value > 0:
+            self.command_timeout = float(value)
+
+    def _on_gripper(self, sample) -> None:
+        try:
+            msg = ros1.decode(sample.payload.to_bytes(), ros1.END_EFFECTOR_COMMAND)
+        except MessageError as exc:
+            self.ignore(str(exc))
+            return
+        if msg.id != self.gripper_id:
+            self.ignore(f"gripper command for id {msg.id}")
+            return
+        try:
+            position = float(json.loads(msg.args or "{}").get("position", 100.0))
+        except (ValueError, AttributeError):
+            self.ignore(f"gripper args {msg.args!r}")
+            return
+        if msg.command == "release" or (msg.command == "go" and position >= 50.0):
+            self.open_gripper()
+        elif msg.command == "grip" or (msg.command == "go" and position < 50.0):
+            self.close_gripper()
+
+    def control(self, now: float, q: np.ndarray, qd: np.ndarray) -> None:
+        if self._last is None or self._holding:
+            return
+        received, mode, values = self._last
+        if now - received > self.command_timeout:
+            self.target_q, self.target_qd = q, np.zeros(7)  # Baxter: hold where it is
+            self._holding = True
+            logger.info("command timeout: holding")
+            return
+        dt = self.emulator._dt
+        if mode == ros1.VELOCITY_MODE:
+            self.target_qd = values
+            self.target_q = self.target_q + values * dt
+        else:
+            self.target_q = values
+            if self._previous is None:
+                self.target_qd = np.zeros(7)
+            elif received - self._previous[0] >= MIN_COMMAND_GAP_S:
+                self.target_qd = (values - self._previous[1]) / (received - self._previous[0])
+            # else: two commands arrived together (network batching); keep the last estimate
+
+    def publish_states(self, now: float, q: np.ndarray, qd: np.ndarray) -> None:
+        q, qd = self.state_values(q, qd)
+        positions, velocities = np.zeros(len(self.NAMES)), np.zeros(len(self.NAMES))
+        for k, name in enumerate(self.ARM):
+            positions[self.NAMES.index(name)] = q[k]
+            velocities[self.NAMES.index(name)] = qd[k]
+        names = list(self.NAMES)
+        if self.fault == "renamed":
+            names[names.index("right_s0")] = "right_shoulder0"
+        self._seq += 1
+        msg = ros1.message_type(ros1.JOINT_STATE)(
+            header=ros1.header(now, "", self._seq),
+            name=names,
+            position=positions,
+            velocity=velocities,
+            effort=np.zeros(len(names)),
+        )
+        self._states.put(ros1.encode(msg))
+
+
+class EmulatedRos2ControlArm(WireRobot):
+    """An arm under ros2_control on ROS 2 through zenoh-bridge-ros2dds (module docstring).
+
+    Args:
+        session, model: as `WireRobot`.
+        joint_names: the robot's names of Baxter's 7 right-arm joints (in that order).
+        description: the URDF it serves (the Baxter URDF by default).
+        controller: the joint_trajectory_controller's name.
+    """
+
+    def __init__(
+        self,
+        session,
+        model: BaxterModel | None = None,
+        joint_names: tuple[str, ...] = RIGHT_ARM_JOINTS,
+        description: str | None = None,
+        controller: str = "joint_trajectory_controller",
+    ) -> None:
+        super().__init__(session, model)
+        self.joint_names = tuple(joint_names)
+        self.description = description or source_urdf_path().read_text()
+        self._trajectory: tuple[float, JointTrajectory] | None = None  # start, trajectory
+        self._states = session.declare_publisher("joint_states")
+        self._declared += [
+            self._states,
+            session.declare_subscriber(f"{controller}/joint_trajectory", self._on_trajectory),
+            session.declare_subscriber("gripper_controller/commands", self._on_gripper),
+            session.declare_queryable("robot_description", self._on_description),
+        ]
+
+    def _on_description(self, query) -> None:
+        msg = messages.message_type("std_msgs/msg/String")(data=self.description)
+        query.reply("robot_description", messages.encode(msg))
+
+    def _on_trajectory(self, sample) -> None:
+        try:
+            msg = messages.decode(sample.payload.to_bytes(), "trajectory_msgs/msg/JointTrajectory")
+        except MessageError as exc:
+            self.ignore(str(exc))
+            return
+        names = list(msg.joint_names)
+        if sorted(names) != sorted(self.joint_names):
+            self.ignore(f"trajectory for joints {names}, not {list(self.joint_names)}")
+            return
+        order = [names.index(n) for n in self.joint_names]
+        now = time.time()
+        with self.lock:
+            q, qd = np.array(self.run.q), np.array(self.run.qd)
+            if not msg.points:  # an empty trajectory: stop and hold
+                self._trajectory = None
+                self.target_q, self.target_qd = q, np.zeros(7)
+                return
+            times = [messages.seconds(p.time_from_start) for p in msg.points]
+            positions = [np.asarray(p.positions, float)[order] for p in msg.points]
+            velocities = [
+                np.asarray(p.velocities, float)[order] if len(p.velocities) else np.zeros(7)
+                for p in msg.points
+            ]
+            if times[0] > 0:  # the controller starts from where the arm is
+                times, positions, velocities = [0.0, *times], [q, *positions], [qd, *velocities]
+            if not (np.diff(times) > 0).all() or not np.isfinite(positions).all():
+                self.ignore("trajectory with non-increasing times or NaN")
+                return
+            stamp = messages.seconds(msg.header.stamp)
+            trajectory = JointTrajectory(
+                np.array(times),
+                np.array(positions),
+                np.array(velocities),
+                np.zeros((len(times), 7)),
+                RIGHT_ARM_JOINTS,
+            )
+            self._trajectory = (stamp if stamp > 0 else now, trajectory)
+
+    def _on_gripper(self, sample) -> None:
+        try:
+            msg = messages.decode(sample.payload.to_bytes(), "std_msgs/msg/Float64MultiArray")
+        except MessageError as exc:
+            self.ignore(str(exc))
+            return
+        if len(msg.data) < 1 or not np.isfinite(msg.data[0]):
+            self.ignore("gripper command without a finite value")
+        elif msg.data[0] >= 0.5:
+            self.open_gripper()
+        else:
+            self.close_gripper()
+
+    def control(self, now: float, q: np.ndarray, qd: np.ndarray) -> None:
+        if self._trajectory is None:
+            return
+        start, trajectory = self._trajectory
+        t = now - start
+        if t < 0:
+            return
+        target_q, target_qd = trajectory.interpolate(np.array([t]))
+        self.target_q = target_q[0]
+        self.target_qd = target_qd[0] if t <= trajectory.duration else np.zeros(7)
+
+    def publish_states(self, now: float, q: np.ndarray, qd: np.ndarray) -> None:
+        q, qd = self.state_values(q, qd)
+        names = list(self.joint_names)
+        if self.fault == "renamed":
+            names[0] = f"{names[0]}_renamed"
+        msg = messages.message_type("sensor_msgs/msg/JointState")(
+            header=messages.header(now, ""),
+            name=names,
+            position=np.ascontiguousarray(q, np.float64),
+            velocity=np.ascontiguousarray(qd, np.float64),
+            effort=np.zeros(0),
+        )
+        self._states.put(messages.encode(msg))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m robot_emulator.wire_robots`: serve one impersonation until SIGINT/SIGTERM."""
+    parser = argparse.ArgumentParser(
+        description="The pybullet Baxter speaking a real robot's wire protocol over zenoh "
+        "(a Baxter through zenoh-bridge-ros1, or a ros2_control arm through "
+        "zenoh-bridge-ros2dds), to test the real-arm drivers without the robot."
+    )
+    parser.add_argument("--robot", choices=("baxter", "ros2_control"), required=True)
+    parser.add_argument(
+        "--joint-names", nargs=7, help="ros2_control: the robot's names of the 7 arm joints"
+    )
+    parser.add_argument("--description", help="ros2_control: serve this URDF file instead")
+    parser.add_argument("-v", "--verbose", action="store_true")
+    add_endpoint_arguments(parser)
+    args = parser.parse_args(argv)
+    configure_logging(args.verbose)
+    stop = stop_on_signals()
+    with open_session(args.connect, args.listen) as session:
+        if args.robot == "baxter":
+            robot: WireRobot = EmulatedBaxter(session)
+        else:
+            robot = EmulatedRos2ControlArm(
+                session,
+                joint_names=tuple(args.joint_names or RIGHT_ARM_JOINTS),
+                description=Path(args.description).read_text() if args.description else None,
+            )
+        print(f"emulated {args.robot}: ready", flush=True)
+        try:
+            robot.serve(stop)
+        finally:
+            robot.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
