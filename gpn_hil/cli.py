@@ -662,7 +662,11 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--k", type=int, nargs="+", help="minimum hits k (paper: 1..9)")
     experiment.add_argument("--tau", type=float, nargs="+", help="hit radii, m (0, 0.1, .., 1)")
     experiment.add_argument(
-        "--occlusion", type=float, nargs="+", metavar="PERCENT", help="occlusion rates, % (1..8)"
+        "--occlusion",
+        type=float,
+        nargs="+",
+        metavar="PERCENT",
+        help="occlusion rates in percent (1..8)",
     )
     experiment.add_argument("--seed", type=int, help="seed of every draw (0)")
     experiment.add_argument("--workers", type=int, help="emulator processes (2)")

@@ -17,8 +17,23 @@ def test_help_lists_the_commands() -> None:
     result = _run("--help")
     assert result.returncode == 0
     commands = ("throw-demo", "collect", "figure1", "train", "throw", "up", "demo", "record")
-    for command in (*commands, "replay"):
+    for command in (*commands, "replay", "home", "experiment"):
         assert command in result.stdout
+
+
+def test_every_command_explains_itself() -> None:
+    import argparse
+
+    from gpn_hil.cli import build_parser
+    from gpn_hil.drivers.daemon import build_parser as driver_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert {"experiment", "home", "up", "demo", "throw"} <= set(commands.choices)
+    for name, command in commands.choices.items():
+        text = command.format_help()  # raises on a malformed help string
+        assert text.startswith("usage: gpn-hil " + name), name
+    assert "--backend {emulator,baxter,ros2_control}" in driver_parser().format_help()
 
 
 def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:

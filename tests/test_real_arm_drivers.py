@@ -410,3 +410,25 @@ def test_home_cli_brings_a_stopped_arm_back(model, tmp_path):
         finally:
             joint_states.undeclare()
             status.close()
+
+
+def test_baxter_driver_refuses_a_robot_with_other_joint_names():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    connect = ["--connect", endpoint]
+    with (
+        running("gpn_hil.interface.router", "--listen", endpoint),
+        running("robot_emulator.wire_robots", "--robot", "baxter", *connect),
+        open_session(connect=[endpoint]) as session,
+    ):
+        time.sleep(0.5)
+        _inject(session, "renamed")
+        time.sleep(0.3)
+        run = subprocess.run(
+            [sys.executable, "-m", "gpn_hil.drivers.daemon", "--backend", "baxter", *connect],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert "cannot start the baxter driver" in run.stderr
+    assert "missing ['right_s0']" in run.stderr and "unknown ['right_shoulder0']" in run.stderr

@@ -156,6 +156,9 @@ class RosArmDriver(ArmDriver):
     def home(self, monitor: Monitor) -> ExecutionReport:
         """Drive to the start pose from where the arm is, then close the gripper."""
         self._stop.clear()
+        fault = self.feed.fault()
+        if fault is not None:  # where the arm is, is not known
+            return ExecutionReport(STOPPED, f"robot fault: {fault}")
         _, q, _ = self.feed.latest()
         if np.abs(q - self.model.start_pose).max() > AT_START_RAD / 2:
             try:

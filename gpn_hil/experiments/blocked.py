@@ -9,7 +9,8 @@ to confirm QD lookup has nothing. The search never looks at a generative model.
 
 Then the GPN is sampled `blocked_samples` times (the paper: ten), the throws executed with the
 wall, and counted: how many avoid the wall and land within τ (the paper: 3 of 10). The same for
-flow matching, and for both under the planner's protocol.
+flow matching, and for both under the planner's protocol. Beyond the paper, the live planner's
+retry-until-hit loop (`retry`) is given the same target and wall, with 10 attempts.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from gpn_hil.episodes import BALL_WAYPOINTS
 from gpn_hil.experiments.context import Context
 from gpn_hil.experiments.execution import Outcomes
 from gpn_hil.experiments.protocols import PROTOCOLS, RAW
@@ -29,6 +31,7 @@ from gpn_hil.obstacles import (
     BoxObstacle,
     robot_keep_out,
 )
+from gpn_hil.planner import BLOCKED, HIT, MISS, ROBOT_COLLISION, CandidatePlanner, RetryLoop
 
 MIN_REPERTOIRE_THROWS = 10
 WALLS_PER_TARGET = 12
@@ -36,6 +39,7 @@ WALLS_PER_TARGET = 12
 # of a whole target without standing in the arm's swing.
 WALL_FRACTION, WALL_HEIGHT, WALL_WIDTH = (0.5, 0.8), (1.0, 2.0), (0.6, 1.5)
 PLANNER_ROUNDS = 3  # as `gpn_hil.planner.CandidatePlanner`
+RETRY_ATTEMPTS = 10  # the operator's budget in `gpn-hil throw`
 
 
 def find_setup(ctx: Context) -> tuple[np.ndarray, BoxObstacle, np.ndarray] | None:
@@ -134,9 +138,73 @@ def run(ctx: Context) -> dict:
             }
             avoided = out.executed & ~out.collided
             flights[f"{method}, {protocol}"] = (out.waypoints[avoided], hit[avoided])
+    for method in ("GPN", "flow"):
+        summary, outcomes, waypoints = retry(ctx, method, target, wall)
+        label = f"{method}, live retry loop"
+        results["methods"][label] = summary
+        hits = outcomes == HIT
+        flights[label] = (waypoints[hits], hits[hits])
     results["figures"] = [figure(ctx, target, wall, repertoire, flights)]
     results["claims"] = [c.to_dict() for c in claims(ctx, results)]
     return results
+
+
+def retry(
+    ctx: Context, method: str, target: np.ndarray, wall: BoxObstacle
+) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Beyond the paper: the live planner's retry-until-hit loop (`gpn_hil.planner.RetryLoop`:
+    sample, filter with the wall known, throw, learn from the observed miss) for at most
+    `RETRY_ATTEMPTS` attempts, every throw executed with the wall.
+
+    Returns:
+        (summary, (A,) attempt outcomes, (A, 32, 3) their ball flights).
+    """
+    s = ctx.settings
+
+    def compute() -> dict[str, np.ndarray]:
+        flights: list[np.ndarray] = []
+
+        def execute(number: int, plan) -> tuple[int, str, np.ndarray | None, str]:
+            out = ctx.executor.execute(plan.throw.policy[None], (wall,))
+            flights.append(out.waypoints[0])
+            kinds = str(out.contacts[0]).split(";")
+            if any(k.startswith("robot-") for k in kinds):
+                return number, ROBOT_COLLISION, None, str(out.contacts[0])
+            if not out.clean[0]:
+                return number, BLOCKED, None, str(out.contacts[0])
+            return number, MISS, out.landing[0], ""
+
+        loop = RetryLoop(
+            CandidatePlanner(ctx.samplers[method], ctx.model, candidates=s.pool),
+            execute,
+            target,
+            s.blocked_tau,
+            RETRY_ATTEMPTS,
+            obstacles=(wall,),
+            seed=s.seed,
+        )
+        loop.run()
+        # An attempt with no candidate left (it ends the loop) threw nothing.
+        flights += [np.full((BALL_WAYPOINTS, 3), np.nan)] * (len(loop.attempts) - len(flights))
+        return {
+            "outcomes": np.array([a.outcome for a in loop.attempts], dtype=str),
+            "errors": np.array([np.nan if a.error_m is None else a.error_m for a in loop.attempts]),
+            "waypoints": np.array(flights).reshape(-1, BALL_WAYPOINTS, 3),
+        }
+
+    key = ctx.key("pool", "seed", "blocked_tau", extra=[target.tolist(), wall.center, method])
+    arrays = ctx.cached(f"blocked-retry-{method}", key, compute)
+    outcomes = arrays["outcomes"]
+    hit = np.flatnonzero(outcomes == HIT)
+    summary = {
+        "thrown": len(outcomes),
+        "avoided": int(np.isin(outcomes, (HIT, MISS)).sum()),
+        "hits": len(hit),
+        "hit_attempt": int(hit[0]) + 1 if len(hit) else None,
+        "outcomes": outcomes.tolist(),
+        "errors_m": arrays["errors"].tolist(),
+    }
+    return summary, outcomes, arrays["waypoints"]
 
 
 def claims(ctx: Context, results: dict) -> list[Claim]:
@@ -160,14 +228,17 @@ def claims(ctx: Context, results: dict) -> list[Claim]:
         ),
     ]
     for label, data in results["methods"].items():
-        if label != "GPN, raw":
-            rows.append(
-                Claim(
-                    f"(this stack) {label}",
-                    f"{data['hits']} of {data['thrown']} hit, {data['avoided']} avoided the wall",
-                    None,
-                )
-            )
+        if label == "GPN, raw":
+            continue
+        result = f"{data['hits']} of {data['thrown']} hit, {data['avoided']} avoided the wall"
+        if "retry" in label:
+            errors = [e for e in data["errors_m"] if e is not None and np.isfinite(e)]
+            result = (
+                f"hit on attempt {data['hit_attempt']} of {RETRY_ATTEMPTS}"
+                if data["hit_attempt"]
+                else f"no hit in {RETRY_ATTEMPTS} attempts"
+            ) + (f"; closest landing {min(errors):.2f} m" if errors else "")
+        rows.append(Claim(f"(this stack) {label}", result, None))
     return rows
 
 
