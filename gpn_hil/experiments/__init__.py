@@ -8,8 +8,9 @@
 - `blocked` — Experiment 4 (IV.E): a target whose every repertoire throw is blocked.
 
 Each experiment is a function `run(context) -> dict` of plain numbers (the report's JSON) plus
-figures; `report.run_experiments` runs them and writes `report/`. Experiments 1–3 are run
-under two protocols (`protocols`): the paper's raw samples and the live planner's filtered ones.
+figures; `runner.run_experiments` runs them and `report.write_report` writes `report/`.
+Experiments 1–3 are run under two protocols (`protocols`): the paper's raw samples and the live
+planner's filtered ones.
 """
 
 EXPERIMENTS = ("1", "2", "3", "4")

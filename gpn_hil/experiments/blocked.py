@@ -15,6 +15,8 @@ retry-until-hit loop (`retry`) is given the same target and wall, with 10 attemp
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -104,7 +106,7 @@ def run(ctx: Context) -> dict:
     errors = repertoire.errors(np.broadcast_to(target, repertoire.landing.shape))
     qd_hits = int((repertoire.clean & (errors <= s.blocked_tau)).sum())
     results: dict = {
-        "setup": {"target": target.tolist(), "wall": ctx.obstacle_note(obstacles)[0]},
+        "setup": {"target": target.tolist(), "wall": asdict(wall)},
         "tau_m": s.blocked_tau,
         "repertoire_throws": len(near),
         "repertoire_hits": qd_hits,

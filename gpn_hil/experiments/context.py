@@ -228,9 +228,3 @@ class Context:
         check = self.executor.check(pool, obstacles)
         error = np.linalg.norm(check.predicted - target, axis=-1)
         return pool[planner_choice(error[None], (check.executable & check.free)[None], n)[0]]
-
-    def obstacle_note(self, obstacles: tuple[BoxObstacle, ...]) -> list[dict]:
-        return [
-            {"center": list(o.center), "half_extents": list(o.half_extents), "yaw": o.yaw}
-            for o in obstacles
-        ]

@@ -14,6 +14,8 @@ the planner refuses is not executed and counts as a miss of the budget.
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -150,7 +152,7 @@ def run(ctx: Context) -> dict:
     """Experiment 3; the numbers, the claims and the figures."""
     placed = setups(ctx)
     results: dict = {
-        "setups": [{"target": t.tolist(), "wall": ctx.obstacle_note((w,))[0]} for t, w in placed],
+        "setups": [{"target": t.tolist(), "wall": asdict(w)} for t, w in placed],
         "k": ctx.settings.wall_k,
         "tau_m": ctx.settings.wall_tau,
         "protocols": {},
