@@ -48,6 +48,7 @@ import numpy as np
 from gpn_hil.baxter import BaxterModel, source_urdf_path
 from gpn_hil.config import RIGHT_ARM_JOINTS
 from gpn_hil.interface import messages, ros1
+from gpn_hil.interface.arm import joint_state_msg
 from gpn_hil.interface.bus import add_endpoint_arguments, open_session
 from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
 from gpn_hil.interface.messages import MessageError
@@ -432,14 +433,7 @@ class EmulatedRos2ControlArm(WireRobot):
         names = list(self.joint_names)
         if self.fault == "renamed":
             names[0] = f"{names[0]}_renamed"
-        msg = messages.message_type("sensor_msgs/msg/JointState")(
-            header=messages.header(now, ""),
-            name=names,
-            position=np.ascontiguousarray(q, np.float64),
-            velocity=np.ascontiguousarray(qd, np.float64),
-            effort=np.zeros(0),
-        )
-        self._states.put(messages.encode(msg))
+        self._states.put(messages.encode(joint_state_msg(now, names, q, qd)))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,6 +33,7 @@ from gpn_hil.drivers.configs import ConfigError
 from gpn_hil.drivers.joint_feed import JointFeed
 from gpn_hil.drivers.ros_arm import RosArmDriver
 from gpn_hil.interface import messages
+from gpn_hil.interface.arm import joint_trajectory_msg
 from gpn_hil.interface.messages import MessageError
 from gpn_hil.trajectory import JointTrajectory
 
@@ -191,29 +192,6 @@ class Ros2ControlDriver(RosArmDriver):
             f"{self.config.startup_timeout_s} s (set description_topic to null to skip the check)"
         )
 
-    def _trajectory_msg(self, stamp: float, times, positions, velocities):
-        point = messages.message_type("trajectory_msgs/msg/JointTrajectoryPoint")
-        duration = messages.message_type("builtin_interfaces/msg/Duration")
-        points = []
-        for t, q, qd in zip(times, positions, velocities, strict=True):
-            whole = math.floor(t)
-            points.append(
-                point(
-                    positions=np.ascontiguousarray(q, np.float64),
-                    velocities=np.ascontiguousarray(qd, np.float64),
-                    accelerations=np.zeros(0),
-                    effort=np.zeros(0),
-                    time_from_start=duration(
-                        sec=int(whole), nanosec=min(round((t - whole) * 1e9), 999_999_999)
-                    ),
-                )
-            )
-        return messages.message_type("trajectory_msgs/msg/JointTrajectory")(
-            header=messages.header(stamp, ""),
-            joint_names=list(self.config.joint_names),
-            points=points,
-        )
-
     def _begin(self, trajectory: JointTrajectory) -> float:
         period = self.config.point_period_s
         times = np.append(
@@ -221,14 +199,17 @@ class Ros2ControlDriver(RosArmDriver):
         )
         q, qd = trajectory.interpolate(times)[:2]
         start = time.time() + self.config.start_delay_s
-        self._command.put(messages.encode(self._trajectory_msg(start, times, q, qd)))
+        msg = joint_trajectory_msg(start, self.config.joint_names, times, q, qd, frame_id="")
+        self._command.put(messages.encode(msg))
         return start
 
     def _tick(self, trajectory: JointTrajectory, t: float, q: np.ndarray) -> None:
         """The controller runs the trajectory itself."""
 
     def _hold(self, q: np.ndarray) -> None:
-        msg = self._trajectory_msg(0.0, [self.config.hold_s], [q], [np.zeros(7)])
+        msg = joint_trajectory_msg(
+            0.0, self.config.joint_names, [self.config.hold_s], [q], [np.zeros(7)], frame_id=""
+        )
         self._command.put(messages.encode(msg))
 
     def _gripper(self, open_: bool) -> None:

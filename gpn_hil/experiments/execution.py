@@ -36,8 +36,26 @@ from gpn_hil.trajectory import JointTrajectory
 _CHUNK = 8
 
 
+class _Rows:
+    """Dataclasses of arrays with one row per throw: saved to and read from flat npz arrays."""
+
+    def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        return {f"{prefix}{f.name}": getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_arrays(cls, arrays, prefix: str):
+        return cls(**{f.name: np.asarray(arrays[f"{prefix}{f.name}"]) for f in fields(cls)})
+
+    @classmethod
+    def concatenate(cls, parts: list):
+        """The rows of `parts`, in order."""
+        return cls(
+            **{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)}
+        )
+
+
 @dataclass
-class Outcomes:
+class Outcomes(_Rows):
     """What N executed throws did; every array has N rows.
 
     Attributes:
@@ -58,17 +76,6 @@ class Outcomes:
     waypoints: np.ndarray
     touched: np.ndarray
 
-    def take(self, index) -> Outcomes:
-        """The rows `index` (a mask or indices)."""
-        return Outcomes(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
-
-    def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
-        return {f"{prefix}{f.name}": getattr(self, f.name) for f in fields(self)}
-
-    @classmethod
-    def from_arrays(cls, arrays, prefix: str) -> Outcomes:
-        return cls(**{f.name: np.asarray(arrays[f"{prefix}{f.name}"]) for f in fields(cls)})
-
     def errors(self, targets: np.ndarray) -> np.ndarray:
         """(N,) distance from each landing to its (N, 2) target, m (inf where it never landed)."""
         error = np.linalg.norm(self.landing - targets, axis=-1)
@@ -76,7 +83,7 @@ class Outcomes:
 
 
 @dataclass
-class PlanChecks:
+class PlanChecks(_Rows):
     """What the planner predicts for N policies; every array has N rows.
 
     Attributes:
@@ -95,13 +102,6 @@ class PlanChecks:
     collision: np.ndarray
     in_flight: np.ndarray
     touched: np.ndarray
-
-    def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
-        return {f"{prefix}{f.name}": getattr(self, f.name) for f in fields(self)}
-
-    @classmethod
-    def from_arrays(cls, arrays, prefix: str) -> PlanChecks:
-        return cls(**{f.name: np.asarray(arrays[f"{prefix}{f.name}"]) for f in fields(cls)})
 
 
 # -- worker side ---------------------------------------------------------------------------------

@@ -107,13 +107,7 @@ def _throws(ctx: Context, method: str, protocol: str, target, wall, index: int) 
             )
         arrays = {"count": np.array(sum(len(o.executed) for o in outcomes))}
         if outcomes:
-            joined = Outcomes(
-                *(
-                    np.concatenate([getattr(o, f) for o in outcomes])
-                    for f in Outcomes.__dataclass_fields__
-                )
-            )
-            arrays.update(joined.to_arrays(""))
+            arrays.update(Outcomes.concatenate(outcomes).to_arrays(""))
         return arrays
 
     key = ctx.key("throws", "pool", "seed", extra=[method, protocol, index, wall.center])

@@ -208,16 +208,17 @@ def validate_throw(
     return trajectory, release
 
 
-def throw_command(
-    throw_id: int, trajectory: JointTrajectory, release_time: float, sent: float | None = None
+def joint_trajectory_msg(
+    stamp: float, joint_names, times, positions, velocities, frame_id: str = "base"
 ):
-    """gpn_hil_msgs/msg/ThrowCommand for a trajectory (stamped now unless `sent` is given)."""
+    """trajectory_msgs/msg/JointTrajectory of (K,) times and (K, 7) positions and velocities,
+    stamped `stamp` s (0: start now, as ROS 2 controllers read it)."""
     point, duration = (
         message_type("trajectory_msgs/msg/JointTrajectoryPoint"),
         message_type("builtin_interfaces/msg/Duration"),
     )
     points = []
-    for t, q, qd in zip(trajectory.times, trajectory.positions, trajectory.velocities, strict=True):
+    for t, q, qd in zip(times, positions, velocities, strict=True):
         whole = math.floor(t)
         points.append(
             point(
@@ -230,12 +231,25 @@ def throw_command(
                 ),
             )
         )
+    return message_type("trajectory_msgs/msg/JointTrajectory")(
+        header=header(stamp, frame_id), joint_names=list(joint_names), points=points
+    )
+
+
+def throw_command(
+    throw_id: int, trajectory: JointTrajectory, release_time: float, sent: float | None = None
+):
+    """gpn_hil_msgs/msg/ThrowCommand for a trajectory (stamped now unless `sent` is given)."""
     stamp = time.time() if sent is None else sent
     return message_type("gpn_hil_msgs/msg/ThrowCommand")(
         header=header(stamp, "base"),
         throw_id=throw_id,
-        trajectory=message_type("trajectory_msgs/msg/JointTrajectory")(
-            header=header(stamp, "base"), joint_names=list(trajectory.joint_names), points=points
+        trajectory=joint_trajectory_msg(
+            stamp,
+            trajectory.joint_names,
+            trajectory.times,
+            trajectory.positions,
+            trajectory.velocities,
         ),
         release_time=float(release_time),
     )
@@ -246,7 +260,7 @@ def joint_state_msg(stamp: float, names: tuple[str, ...], q: np.ndarray, qd: np.
     return message_type("sensor_msgs/msg/JointState")(
         header=header(stamp, "base"),
         name=list(names),
-        position=np.asarray(q, np.float64),
-        velocity=np.asarray(qd, np.float64),
+        position=np.array(q, np.float64),  # copies: a message owns its arrays
+        velocity=np.array(qd, np.float64),
         effort=np.zeros(0),
     )
