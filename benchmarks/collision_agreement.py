@@ -18,11 +18,11 @@ from collections import Counter
 import numpy as np
 from tqdm import tqdm
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.collision import CollisionChecker
-from gpn_hil.obstacles import OcclusionSettings, random_occlusion_map, robot_keep_out
-from gpn_hil.policy import sample_valid_policies
-from gpn_hil.retiming import RetimingRefusedError, ThrowRetimer
+from gpn_hil.motion.collision import CollisionChecker
+from gpn_hil.motion.obstacles import OcclusionSettings, random_occlusion_map, robot_keep_out
+from gpn_hil.motion.retiming import RetimingRefusedError, ThrowRetimer
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw.policy import sample_valid_policies
 from robot_emulator.world import BaxterEmulator
 
 _state: dict = {}

@@ -19,10 +19,10 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.forward_model import ForwardModel
-from gpn_hil.policy import sample_valid_policies
-from gpn_hil.trajectory import throw_trajectory
+from gpn_hil.motion.trajectory import throw_trajectory
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw.forward_model import ForwardModel
+from gpn_hil.throw.policy import sample_valid_policies
 from robot_emulator.world import BaxterEmulator
 
 _emulator: BaxterEmulator | None = None

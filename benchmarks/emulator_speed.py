@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pybullet as pb
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.policy import sample_valid_policies
-from gpn_hil.trajectory import throw_trajectory
+from gpn_hil.motion.trajectory import throw_trajectory
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw.policy import sample_valid_policies
 from robot_emulator.world import BaxterEmulator
 
 

@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.forward_model import ForwardModel
-from gpn_hil.policy import sample_valid_policies
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw.forward_model import ForwardModel
+from gpn_hil.throw.policy import sample_valid_policies
 
 
 def main() -> None:

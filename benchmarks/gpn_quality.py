@@ -30,18 +30,16 @@ from pathlib import Path
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.cli import SHIPPED_REPERTOIRE
-from gpn_hil.collect import execute_episode, start_emulator_worker
-from gpn_hil.collision import CollisionChecker
+from gpn_hil import shipped
 from gpn_hil.experiments import metrics
 from gpn_hil.experiments.context import target_grid
-from gpn_hil.forward_model import ForwardModel
-from gpn_hil.generative import load_sampler
-from gpn_hil.qd_search import SearchConfig, throw_measures
-from gpn_hil.retiming import RetimedThrow, ThrowRetimer
-
-SHIPPED_MODEL = SHIPPED_REPERTOIRE.with_name("gpn.pt")
+from gpn_hil.learning.collect import execute_episode, start_emulator_worker
+from gpn_hil.learning.generative.base import load_sampler
+from gpn_hil.learning.qd_search import SearchConfig, throw_measures
+from gpn_hil.motion.collision import CollisionChecker
+from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw.forward_model import ForwardModel
 
 
 def style_cells(policies: np.ndarray, model: BaxterModel) -> np.ndarray:
@@ -107,9 +105,9 @@ def evaluate(method: str, per_target: list[np.ndarray], targets: np.ndarray, poo
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", nargs="+", default=[str(SHIPPED_MODEL)])
+    parser.add_argument("--checkpoint", nargs="+", default=[str(shipped.GPN)])
     parser.add_argument("--candidates", type=int, default=10, help="samples to rank per target")
-    parser.add_argument("--repertoire", default=str(SHIPPED_REPERTOIRE))
+    parser.add_argument("--repertoire", default=str(shipped.REPERTOIRE))
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write every number here")

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.cli import SHIPPED_REPERTOIRE
-from gpn_hil.flow import FlowConfig, FlowTrainer
-from gpn_hil.generative import load_sampler
-from gpn_hil.gpn import GPNConfig, GPNTrainer
+from gpn_hil import shipped
+from gpn_hil.learning.generative.base import load_sampler
+from gpn_hil.learning.generative.flow import FlowConfig, FlowTrainer
+from gpn_hil.learning.generative.gpn import GPNConfig, GPNTrainer
+from gpn_hil.robot.baxter import BaxterModel
 
 FAMILIES = {"gpn": (GPNTrainer, GPNConfig()), "flow": (FlowTrainer, FlowConfig())}
 
@@ -40,7 +40,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=5)
     parser.add_argument("--model", nargs="+", choices=sorted(FAMILIES), default=["gpn", "flow"])
     args = parser.parse_args()
-    with np.load(SHIPPED_REPERTOIRE) as data:
+    with np.load(shipped.REPERTOIRE) as data:
         policies, landing = data["policies"], data["landing"]
     condition = np.median(landing, axis=0)
     for name in args.model:

@@ -1,6 +1,6 @@
 """The running stack, measured: request → first trajectory, joint-state stream, release → landing.
 
-Real daemons on loopback zenoh (`gpn_hil.stack.local_stack`):
+Real daemons on loopback zenoh (`gpn_hil.hil.stack.local_stack`):
 
 1. request → first trajectory published, with 64 candidates (target p99 ≤ 50 ms): the time
    from putting a throw request to receiving the planner's ThrowCommand, over `--requests`
@@ -20,15 +20,15 @@ import time
 
 import numpy as np
 
-from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil import shipped
+from gpn_hil.hil.operator import Operator
+from gpn_hil.hil.stack import local_stack, wait_for
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
-from gpn_hil.operator import Operator
-from gpn_hil.stack import local_stack, wait_for
 
 
 def targets(count: int, seed: int) -> np.ndarray:
-    with np.load(SHIPPED_REPERTOIRE) as data:
+    with np.load(shipped.REPERTOIRE) as data:
         landing = data["landing"]
     landing = landing[np.isfinite(landing).all(axis=1)]
     return landing[np.random.default_rng(seed).choice(len(landing), count, replace=False)]

@@ -17,7 +17,7 @@ import itertools
 import numpy as np
 import pybullet as pb
 
-from gpn_hil.baxter import BaxterModel, resolved_urdf_path
+from gpn_hil.robot.baxter import BaxterModel, resolved_urdf_path
 
 
 def main() -> None:

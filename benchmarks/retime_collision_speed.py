@@ -14,11 +14,11 @@ import time
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.collision import CollisionChecker
-from gpn_hil.obstacles import OcclusionSettings, random_occlusion_map, robot_keep_out
-from gpn_hil.policy import sample_valid_policies
-from gpn_hil.retiming import RetimingRefusedError, ThrowRetimer, executable
+from gpn_hil.motion.collision import CollisionChecker
+from gpn_hil.motion.obstacles import OcclusionSettings, random_occlusion_map, robot_keep_out
+from gpn_hil.motion.retiming import RetimingRefusedError, ThrowRetimer, executable
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw.policy import sample_valid_policies
 
 
 def main() -> None:

@@ -1,8 +1,9 @@
 """Attempts-to-hit with and without learning from the observed miss (issue #7 item 4).
 
 Random targets come from the shipped repertoire's landing area. Half of them stand behind a
-random wall between robot and target (`gpn_hil.obstacles.wall_between`, the paper's IV.D
-set-up), which the planner does not know about. The retry loop (`gpn_hil.planner.RetryLoop`,
+random wall between robot and target (`gpn_hil.motion.obstacles.wall_between`, the paper's
+IV.D set-up), which the planner does not know about. The retry loop
+(`gpn_hil.planning.planner.RetryLoop`,
 64 candidates per round from `--model`) runs twice with the same seed:
 
 - adapt=False resamples at c = target (the paper);
@@ -22,11 +23,11 @@ import argparse
 import numpy as np
 from tqdm import tqdm
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.cli import SHIPPED_REPERTOIRE
-from gpn_hil.generative import load_sampler
-from gpn_hil.obstacles import wall_between
-from gpn_hil.planner import BLOCKED, MISS, ROBOT_COLLISION, CandidatePlanner, RetryLoop
+from gpn_hil import shipped
+from gpn_hil.learning.generative.base import load_sampler
+from gpn_hil.motion.obstacles import wall_between
+from gpn_hil.planning.planner import BLOCKED, MISS, ROBOT_COLLISION, CandidatePlanner, RetryLoop
+from gpn_hil.robot.baxter import BaxterModel
 from robot_emulator.world import BaxterEmulator
 
 
@@ -36,11 +37,11 @@ def main() -> None:
     parser.add_argument("--tolerance", type=float, nargs="+", default=[0.1, 0.05])
     parser.add_argument("--budget", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--model", default=str(SHIPPED_REPERTOIRE.with_name("flow.pt")))
+    parser.add_argument("--model", default=str(shipped.FLOW))
     args = parser.parse_args()
     model = BaxterModel()
     planner = CandidatePlanner(load_sampler(args.model), model)
-    with np.load(SHIPPED_REPERTOIRE) as data:
+    with np.load(shipped.REPERTOIRE) as data:
         landing = data["landing"][np.isfinite(data["landing"]).all(axis=1)]
     rng = np.random.default_rng(args.seed)
     targets = landing[rng.choice(len(landing), args.targets, replace=False)]

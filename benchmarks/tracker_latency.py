@@ -17,14 +17,14 @@ import time
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.cli import SHIPPED_REPERTOIRE
-from gpn_hil.collect import clean_throws
+from gpn_hil import shipped
+from gpn_hil.hil.stack import free_port, running, wait_for
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.landing import landing_from_msg
-from gpn_hil.kinematics import ArmKinematics
-from gpn_hil.stack import free_port, running, wait_for
+from gpn_hil.learning.collect import clean_throws
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.robot.kinematics import ArmKinematics
 from robot_emulator.world import BaxterEmulator
 from tracking.ground_truth import GroundTruth
 from tracking.wire import ground_truth_to_msgs
@@ -37,7 +37,7 @@ def main() -> None:
     args = parser.parse_args()
     model = BaxterModel()
     kinematics = ArmKinematics(model)
-    with np.load(SHIPPED_REPERTOIRE) as data, BaxterEmulator(model=model) as emulator:
+    with np.load(shipped.REPERTOIRE) as data, BaxterEmulator(model=model) as emulator:
         results = [r for _, r in clean_throws(emulator, data["policies"], args.throws)]
     for rate in args.rate:
         endpoint = f"tcp/127.0.0.1:{free_port()}"

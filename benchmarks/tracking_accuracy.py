@@ -19,7 +19,7 @@ import multiprocessing as mp
 import numpy as np
 from tqdm import tqdm
 
-from gpn_hil.cli import SHIPPED_REPERTOIRE
+from gpn_hil import shipped
 
 SETTINGS = {
     "120 Hz": {"rate_hz": 120.0},
@@ -30,9 +30,9 @@ _worker: dict = {}
 
 
 def _start() -> None:
-    from gpn_hil.baxter import BaxterModel
-    from gpn_hil.kinematics import ArmKinematics
-    from gpn_hil.retiming import ThrowRetimer
+    from gpn_hil.motion.retiming import ThrowRetimer
+    from gpn_hil.robot.baxter import BaxterModel
+    from gpn_hil.robot.kinematics import ArmKinematics
     from robot_emulator.world import BaxterEmulator
 
     model = BaxterModel()
@@ -46,7 +46,7 @@ def _start() -> None:
 
 def _track(job: tuple[int, np.ndarray]) -> dict | None:
     from gpn_hil.interface.landing import LANDED
-    from gpn_hil.retiming import RetimedThrow
+    from gpn_hil.motion.retiming import RetimedThrow
     from tracking.ground_truth import GroundTruth
     from tracking.mocap import EmulatedMocap, MocapSettings
     from tracking.tracker import BallTracker
@@ -89,7 +89,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    with np.load(SHIPPED_REPERTOIRE) as data:
+    with np.load(shipped.REPERTOIRE) as data:
         policies = data["policies"]
     rng = np.random.default_rng(args.seed)
     # Draw extra: a few throws land on the robot or are not executable and are skipped.

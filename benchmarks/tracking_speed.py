@@ -17,11 +17,11 @@ import time
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.cli import SHIPPED_REPERTOIRE
-from gpn_hil.collect import clean_throws
+from gpn_hil import shipped
 from gpn_hil.interface import messages
-from gpn_hil.kinematics import ArmKinematics
+from gpn_hil.learning.collect import clean_throws
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.robot.kinematics import ArmKinematics
 from robot_emulator.world import BaxterEmulator
 from tracking.frames import BALL_LABEL
 from tracking.ground_truth import GroundTruth
@@ -38,7 +38,7 @@ def main() -> None:
     args = parser.parse_args()
     model = BaxterModel()
     kinematics = ArmKinematics(model)
-    with np.load(SHIPPED_REPERTOIRE) as data, BaxterEmulator(model=model) as emulator:
+    with np.load(shipped.REPERTOIRE) as data, BaxterEmulator(model=model) as emulator:
         throws = clean_throws(emulator, data["policies"], args.throws)
     truths = [GroundTruth.from_throw(r, kinematics, throw_id=1) for _, r in throws]
     capture = tracker = wire = 0.0

@@ -20,10 +20,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import COLLISION, COMPLETED, STOPPED, ArmDriver, ExecutionReport, Monitor
-from gpn_hil.trajectory import JointTrajectory
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.baxter import BaxterModel
 from robot_emulator.world import BaxterEmulator, EmulatorConfig
 
 _BATCH_S = 0.01  # ground truth goes out in batches of this many seconds

@@ -45,14 +45,14 @@ from pathlib import Path
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel, source_urdf_path
-from gpn_hil.config import RIGHT_ARM_JOINTS
 from gpn_hil.interface import messages, ros1
 from gpn_hil.interface.arm import joint_state_msg
 from gpn_hil.interface.bus import add_endpoint_arguments, open_session
 from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
 from gpn_hil.interface.messages import MessageError
-from gpn_hil.trajectory import JointTrajectory
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.baxter import BaxterModel, source_urdf_path
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 from robot_emulator.world import ArmRun, BaxterEmulator, EmulatorConfig
 
 logger = logging.getLogger(__name__)

@@ -12,7 +12,7 @@ Modelling choices, and why:
 - The ball never collides with the gripper it sits in (the fingers overlap it by design).
 - Pairs of robot links that are rigidly joined, joined by one joint, or already touching at the
   start pose (the URDF's overlapping cylinders) never report self-contact. The list comes from
-  `gpn_hil.robot_geometry`, so the python-fcl checker and the emulator share it.
+  `gpn_hil.robot.geometry`, so the python-fcl checker and the emulator share it.
 - Only the right arm moves: every other joint is frozen into a fixed joint at its hold pose.
 - The pedestal stands on the floor, so pedestal–floor contact is not reported.
 """
@@ -28,11 +28,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
-from gpn_hil.baxter import BaxterModel, resolved_urdf_path
-from gpn_hil.config import RIGHT_ARM_JOINTS
-from gpn_hil.obstacles import BoxObstacle
-from gpn_hil.robot_geometry import robot_geometry
-from gpn_hil.trajectory import JointTrajectory
+from gpn_hil.motion.obstacles import BoxObstacle
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.baxter import BaxterModel, resolved_urdf_path
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
+from gpn_hil.robot.geometry import robot_geometry
 
 logger = logging.getLogger(__name__)
 

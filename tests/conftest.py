@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.forward_model import ForwardModel
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw.forward_model import ForwardModel
 from robot_emulator.world import BaxterEmulator
 
 

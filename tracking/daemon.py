@@ -51,8 +51,8 @@ class TrackerDaemon:
     """
 
     def __init__(self, session, args: argparse.Namespace) -> None:
-        from gpn_hil.baxter import BaxterModel
-        from gpn_hil.obstacles import ObstacleMap
+        from gpn_hil.motion.obstacles import ObstacleMap
+        from gpn_hil.robot.baxter import BaxterModel
         from tracking.landing import LandingSettings
         from tracking.mocap import EmulatedMocap, MocapSettings
         from tracking.tracker import BallTracker
@@ -172,7 +172,7 @@ class TrackerDaemon:
             self.handle_frame(frame)
 
     def on_obstacles(self, payload: bytes) -> None:
-        from gpn_hil.obstacles import ObstacleMap, ObstacleMapError
+        from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
 
         try:
             obstacles = ObstacleMap.from_dict(json.loads(bytes(payload)), messages.OBSTACLES_KEY)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpn_hil.interface.messages import BALL_AT_REST, BALL_FLYING, BALL_HELD
-from gpn_hil.kinematics import ArmKinematics
+from gpn_hil.robot.kinematics import ArmKinematics
 
 # The phases of the wire message, so an emulator's ground truth and this one agree.
 HELD, FLYING, AT_REST = BALL_HELD, BALL_FLYING, BALL_AT_REST

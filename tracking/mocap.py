@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from gpn_hil.baxter import BaxterModel, resolved_urdf_path
-from gpn_hil.config import RIGHT_ARM_JOINTS
-from gpn_hil.obstacles import BoxObstacle
+from gpn_hil.motion.obstacles import BoxObstacle
+from gpn_hil.robot.baxter import BaxterModel, resolved_urdf_path
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 from tracking.cameras import Camera, ring_rig
 from tracking.frames import BALL_LABEL, BALL_MARKER_ID, FLAG_POINT_CLOUD_SOLVED, Marker, MocapFrame
 from tracking.ground_truth import GroundTruth

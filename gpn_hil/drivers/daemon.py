@@ -6,7 +6,7 @@
     gpn-hil-driver --backend ros2_control --config deploy/ros2_control.json
 
 The backend is configuration, not code: the planner, tracker and operator run unchanged. See
-`gpn_hil.interface.driver_server` for what it serves and the safety it enforces (the same for
+`gpn_hil.drivers.server` for what it serves and the safety it enforces (the same for
 every backend), and docs/real_arms.md for bringing up a real robot. It exits 1 with the reason
 when the robot cannot be reached or disagrees with the config. SIGINT and SIGTERM stop the arm,
 close the zenoh session and exit 0.
@@ -57,8 +57,8 @@ def make_driver(backend: str, config_path: str | None, session, fast: bool = Fal
     Raises:
         ConfigError: the config file cannot be used.
     """
-    from gpn_hil.baxter import BaxterModel
     from gpn_hil.drivers.configs import ConfigError, load_config
+    from gpn_hil.robot.baxter import BaxterModel
 
     model = BaxterModel()
     if backend == "emulator":
@@ -81,7 +81,7 @@ def make_driver(backend: str, config_path: str | None, session, fast: bool = Fal
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `gpn-hil-driver`."""
     from gpn_hil.drivers.configs import ConfigError
-    from gpn_hil.interface.driver_server import DriverServer
+    from gpn_hil.drivers.server import DriverServer
 
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)

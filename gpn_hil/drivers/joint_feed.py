@@ -19,7 +19,7 @@ class JointFeed:
 
     Args:
         arm_joints: the robot's names of the 7 arm joints, in the planner's order
-            (`gpn_hil.config.RIGHT_ARM_JOINTS` order).
+            (`gpn_hil.robot.config.RIGHT_ARM_JOINTS` order).
         timeout_s: how long the states may be silent.
         expected: every name the robot may report (None: any, as long as the arm's are there).
     """

@@ -27,15 +27,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.config import RIGHT_ARM_JOINTS
 from gpn_hil.drivers.configs import ConfigError
 from gpn_hil.drivers.joint_feed import JointFeed
 from gpn_hil.drivers.ros_arm import RosArmDriver
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import joint_trajectory_msg
 from gpn_hil.interface.messages import MessageError
-from gpn_hil.trajectory import JointTrajectory
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 
 logger = logging.getLogger(__name__)
 

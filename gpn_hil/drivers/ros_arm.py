@@ -27,12 +27,12 @@ from abc import abstractmethod
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel
 from gpn_hil.drivers.description import limit_disagreements
 from gpn_hil.drivers.joint_feed import JointFeed
 from gpn_hil.interface.arm import COMPLETED, STOPPED, ArmDriver, ExecutionReport, Monitor
-from gpn_hil.retiming import RetimingRefusedError, move_to
-from gpn_hil.trajectory import JointTrajectory
+from gpn_hil.motion.retiming import RetimingRefusedError, move_to
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.baxter import BaxterModel
 
 logger = logging.getLogger(__name__)
 

@@ -23,24 +23,31 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from gpn_hil.episodes import BALL_WAYPOINTS
 from gpn_hil.experiments.context import Context
 from gpn_hil.experiments.execution import Outcomes
 from gpn_hil.experiments.protocols import PROTOCOLS, RAW
 from gpn_hil.experiments.report import Claim, save_figure
 from gpn_hil.experiments.wall import place_wall
-from gpn_hil.obstacles import (
+from gpn_hil.learning.episodes import BALL_WAYPOINTS
+from gpn_hil.motion.obstacles import (
     BoxObstacle,
     robot_keep_out,
 )
-from gpn_hil.planner import BLOCKED, HIT, MISS, ROBOT_COLLISION, CandidatePlanner, RetryLoop
+from gpn_hil.planning.planner import (
+    BLOCKED,
+    HIT,
+    MISS,
+    ROBOT_COLLISION,
+    CandidatePlanner,
+    RetryLoop,
+)
 
 MIN_REPERTOIRE_THROWS = 10
 WALLS_PER_TARGET = 12
 # Candidate walls: further out and taller than Experiment 3's, so that they can stop the balls
 # of a whole target without standing in the arm's swing.
 WALL_FRACTION, WALL_HEIGHT, WALL_WIDTH = (0.5, 0.8), (1.0, 2.0), (0.6, 1.5)
-PLANNER_ROUNDS = 3  # as `gpn_hil.planner.CandidatePlanner`
+PLANNER_ROUNDS = 3  # as `gpn_hil.planning.planner.CandidatePlanner`
 RETRY_ATTEMPTS = 10  # the operator's budget in `gpn-hil throw`
 
 
@@ -154,7 +161,7 @@ def run(ctx: Context) -> dict:
 def retry(
     ctx: Context, method: str, target: np.ndarray, wall: BoxObstacle
 ) -> tuple[dict, np.ndarray, np.ndarray]:
-    """Beyond the paper: the live planner's retry-until-hit loop (`gpn_hil.planner.RetryLoop`:
+    """Beyond the paper: the live planner's retry-until-hit loop (`planning.planner.RetryLoop`:
     sample, filter with the wall known, throw, learn from the observed miss) for at most
     `RETRY_ATTEMPTS` attempts, every throw executed with the wall.
 

@@ -16,11 +16,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy import stats
 
-from gpn_hil.baselines import RepertoireLookup
 from gpn_hil.experiments import metrics
 from gpn_hil.experiments.context import POOL_METHODS, Context, Pool
 from gpn_hil.experiments.protocols import PLANNER, PROTOCOLS, RAW, planner_choice, raw_choice
 from gpn_hil.experiments.report import Claim, save_figure
+from gpn_hil.learning.baselines import RepertoireLookup
 
 MEASURES = ("rmse_m", "diversity_m", "harmonic_mean")
 

@@ -17,22 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
-from gpn_hil.baselines import ConditionalKDE, RepertoireLookup
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.episodes import save_npz
+from gpn_hil import shipped
 from gpn_hil.experiments.execution import Executor, Outcomes, PlanChecks
 from gpn_hil.experiments.protocols import planner_choice
 from gpn_hil.experiments.settings import ExperimentSettings
 from gpn_hil.files import sha256_of
-from gpn_hil.generative import LandingArea, load_sampler
-from gpn_hil.obstacles import BoxObstacle, OcclusionSettings, occlusion_cells, robot_keep_out
+from gpn_hil.learning.baselines import ConditionalKDE, RepertoireLookup
+from gpn_hil.learning.episodes import save_npz
+from gpn_hil.learning.generative.base import LandingArea, load_sampler
+from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_cells, robot_keep_out
+from gpn_hil.robot.baxter import BaxterModel
 
-DATA = Path(__file__).resolve().parent.parent / "data"
-SHIPPED_REPERTOIRE, SHIPPED_GPN, SHIPPED_FLOW = (
-    DATA / "repertoire.npz",
-    DATA / "gpn.pt",
-    DATA / "flow.pt",
-)
 # Methods sampled from a distribution, in the order they are reported.
 POOL_METHODS = ("QD", "GPN", "flow")
 OCCLUSION_CELL, OCCLUSION_HEIGHT, OCCLUSION_MARGIN = 0.25, 0.25, 0.5
@@ -102,9 +97,9 @@ class Context:
 
     settings: ExperimentSettings
     out: Path
-    repertoire: Path = SHIPPED_REPERTOIRE
-    gpn: Path = SHIPPED_GPN
-    flow: Path = SHIPPED_FLOW
+    repertoire: Path = shipped.REPERTOIRE
+    gpn: Path = shipped.GPN
+    flow: Path = shipped.FLOW
     progress: bool = True
     model: BaxterModel = field(default_factory=BaxterModel)
 

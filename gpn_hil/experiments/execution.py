@@ -24,14 +24,14 @@ from dataclasses import dataclass, fields
 import numpy as np
 from tqdm import tqdm
 
-from gpn_hil.baxter import BaxterModel
-from gpn_hil.collect import ball_waypoints
-from gpn_hil.collision import BALL, CollisionChecker
-from gpn_hil.episodes import BALL_WAYPOINTS
-from gpn_hil.forward_model import ForwardModel
-from gpn_hil.obstacles import BoxObstacle
-from gpn_hil.retiming import RetimedThrow, ThrowRetimer
-from gpn_hil.trajectory import JointTrajectory
+from gpn_hil.learning.collect import ball_waypoints
+from gpn_hil.learning.episodes import BALL_WAYPOINTS
+from gpn_hil.motion.collision import BALL, CollisionChecker
+from gpn_hil.motion.obstacles import BoxObstacle
+from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw.forward_model import ForwardModel
 
 _CHUNK = 8
 

@@ -23,7 +23,7 @@ from gpn_hil.experiments import metrics
 from gpn_hil.experiments.context import POOL_METHODS, Context, Pool
 from gpn_hil.experiments.protocols import PLANNER, PROTOCOLS, RAW, planner_choice
 from gpn_hil.experiments.report import Claim, save_figure
-from gpn_hil.obstacles import draw_occluded
+from gpn_hil.motion.obstacles import draw_occluded
 
 
 def occlusion_masks(ctx: Context, rate_index: int) -> np.ndarray:

@@ -1,9 +1,9 @@
 """The two protocols every method is run under (Experiments 1–3).
 
 - `RAW`, the paper's: the first n samples a method gives for a target are executed as they are.
-- `PLANNER`, the live planner's (`gpn_hil.planner.CandidatePlanner`): a pool of candidates is
-  ordered by the forward model's landing distance to the target, and the first n that ruckig
-  retimes and python-fcl finds collision-free with the known obstacles are executed.
+- `PLANNER`, the live planner's (`gpn_hil.planning.planner.CandidatePlanner`): a pool of
+  candidates is ordered by the forward model's landing distance to the target, and the first n
+  that ruckig retimes and python-fcl finds collision-free with the known obstacles are executed.
 """
 
 from __future__ import annotations

@@ -22,14 +22,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from gpn_hil.baselines import BayesOptSearch
 from gpn_hil.experiments import metrics
 from gpn_hil.experiments.context import Context
 from gpn_hil.experiments.execution import Outcomes
 from gpn_hil.experiments.protocols import PLANNER, PROTOCOLS, RAW
 from gpn_hil.experiments.report import Claim, save_figure
-from gpn_hil.generative import LandingArea
-from gpn_hil.obstacles import (
+from gpn_hil.learning.baselines import BayesOptSearch
+from gpn_hil.learning.generative.base import LandingArea
+from gpn_hil.motion.obstacles import (
     BoxObstacle,
     ObstacleMap,
     ObstacleMapError,

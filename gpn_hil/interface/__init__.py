@@ -1,5 +1,5 @@
 """The contract between the daemons: zenoh key space, wire messages and codecs, sessions.
 
 `robot_emulator` and `tracking` depend on this package (and on the shared robot description in
-`gpn_hil.baxter`), never on planner internals.
+`gpn_hil.robot.baxter`), never on planner internals.
 """

@@ -2,7 +2,7 @@
 that every backend shares, and the conversions to and from the wire.
 
 A backend (the pybullet emulator, a Baxter behind zenoh-bridge-ros1, a ros2_control arm) only
-implements `ArmDriver`; `gpn_hil.interface.driver_server.DriverServer` serves it on zenoh, with the
+implements `ArmDriver`; `gpn_hil.drivers.server.DriverServer` serves it on zenoh, with the
 same validation, watchdog and e-stop whichever backend it is, and `ArmClient` is all the planner
 knows of it.
 
@@ -28,10 +28,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpn_hil.baxter import BaxterModel, JointLimits
-from gpn_hil.config import RIGHT_ARM_JOINTS
 from gpn_hil.interface.messages import header, message_type, seconds
-from gpn_hil.trajectory import JointTrajectory
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.baxter import BaxterModel, JointLimits
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 
 IDLE, EXECUTING, FAULT, ESTOP = "idle", "executing", "fault", "estop"
 COMPLETED, STOPPED, COLLISION = "completed", "stopped", "collision"

@@ -17,7 +17,7 @@ import time
 
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import throw_command
-from gpn_hil.trajectory import JointTrajectory
+from gpn_hil.motion.trajectory import JointTrajectory
 
 HEARTBEAT_PERIOD = 0.05
 

@@ -23,10 +23,10 @@ import time
 
 import numpy as np
 
-from gpn_hil.config import RIGHT_ARM_JOINTS
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import throw_command
-from gpn_hil.trajectory import JointTrajectory
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 
 
 class ConformanceError(AssertionError):
@@ -93,7 +93,7 @@ def check_driver(session, test_throw: tuple[JointTrajectory, float], model=None)
     Raises:
         ConformanceError: the first check that fails.
     """
-    from gpn_hil.baxter import BaxterModel
+    from gpn_hil.robot.baxter import BaxterModel
 
     model = model or BaxterModel()
     probe = _Probe(session)

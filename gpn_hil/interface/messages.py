@@ -48,7 +48,9 @@ GROUND_TRUTH_KEY = "emulator/ground_truth"  # gpn_hil_msgs/msg/BallGroundTruth, 
 FRAMES_KEY = "tracking/frames"  # gpn_hil_msgs/msg/MocapFrame, tracker → anyone
 LANDING_KEY = "tracking/landing"  # gpn_hil_msgs/msg/LandingEvent, tracker → planner
 TRACKER_STATUS_KEY = "tracking/status"  # JSON {"version": 1, counters}, tracker → operator
-OBSTACLES_KEY = "world/obstacles"  # JSON obstacle map (gpn_hil.obstacles format), operator → all
+OBSTACLES_KEY = (
+    "world/obstacles"  # JSON obstacle map (gpn_hil.motion.obstacles format), operator → all
+)
 
 
 # BallGroundTruth phases (gpn_hil/interface/msg/BallGroundTruth.msg).

@@ -1,0 +1,692 @@
+"""The `gpn-hil` command line."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gpn_hil import shipped
+
+logger = logging.getLogger(__name__)
+
+
+def _throw_demo(args: argparse.Namespace) -> int:
+    from gpn_hil.cli.plots import plot_throws
+    from gpn_hil.motion.trajectory import throw_trajectory
+    from gpn_hil.robot.baxter import BaxterModel
+    from gpn_hil.throw.forward_model import ForwardModel
+    from gpn_hil.throw.policy import PolicyValidationError, sample_valid_policies, validate_policies
+    from robot_emulator.world import BaxterEmulator, EmulatorConfig
+
+    model = BaxterModel()
+    forward = ForwardModel(model)
+    with BaxterEmulator(EmulatorConfig(realtime=args.realtime), model) as emulator:
+        if args.policy is not None:
+            try:
+                policy = validate_policies(np.array(args.policy), model)[0]
+            except PolicyValidationError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return 2
+            trajectory, release = throw_trajectory(policy, model)
+            result = emulator.execute(trajectory, release)
+        else:
+            # Random valid policies, screened by the forward model for a far forward landing,
+            # executed until one does not touch the robot (self-collision or ball on the body).
+            rng = np.random.default_rng(args.seed)
+            candidates = sample_valid_policies(20_000, model, rng)
+            landing = forward.predict(candidates, validate=False).landing
+            far = (landing[:, 0] > 0.3) & (np.linalg.norm(landing, axis=1) > args.min_distance)
+            for attempt, policy in enumerate(candidates[far][: args.max_tries], start=1):
+                trajectory, release = throw_trajectory(policy, model)
+                result = emulator.execute(trajectory, release)
+                robot_contact = any(c.kind in ("robot-self", "ball-robot") for c in result.contacts)
+                if result.landed_on == "floor" and not robot_contact:
+                    break
+                logger.info("candidate %d touched the robot; next", attempt)
+            else:
+                print(f"error: no clean forward throw in {args.max_tries} tries", file=sys.stderr)
+                return 1
+    predicted = forward.predict(policy).landing[0]
+    path = plot_throws([result], forward.kinematics, Path(args.out), title="gpn-hil throw demo")
+    print("policy [θ_T (7), θ̇_T (7), t_T]:", " ".join(f"{v:.4f}" for v in policy))
+    print(
+        f"release at t = {result.release_time:.3f} s, ball speed "
+        f"{np.linalg.norm(result.release_velocity):.2f} m/s"
+    )
+    if result.landing_point is None:
+        print("the ball did not land within the flight time limit")
+    else:
+        error = np.linalg.norm(result.landing_point - predicted)
+        print(
+            f"landed on {result.landed_on} at ({result.landing_point[0]:.3f}, "
+            f"{result.landing_point[1]:.3f}) m; forward model predicted ({predicted[0]:.3f}, "
+            f"{predicted[1]:.3f}) m; difference {100 * error:.1f} cm"
+        )
+    for contact in result.contacts:
+        print(
+            f"  contact {contact.kind}: {contact.first} – {contact.second} at {contact.time:.3f} s"
+        )
+    print(f"wrote {path}")
+    return 0
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from gpn_hil.learning.collect import CollectConfig, collect, export_repertoire
+    from gpn_hil.learning.episodes import DatasetError
+
+    if args.quick:
+        config = CollectConfig.quick(seed=args.seed, workers=args.workers)
+    else:
+        config = CollectConfig(episodes=args.episodes, seed=args.seed, workers=args.workers)
+    if config.episodes <= 0 or config.workers <= 0:
+        print("error: --episodes and --workers must be positive", file=sys.stderr)
+        return 2
+    try:
+        manifest = collect(args.out, config)
+    except DatasetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    archive, counts, timing = manifest["archive"], manifest["counts"], manifest["timing_s"]
+    print(
+        f"{counts['episodes']} of {counts['elites']} episodes in {args.out}; archive "
+        f"coverage {archive['coverage']:.1%} of {archive['cells']} cells, QD score "
+        f"{archive['qd_score']:.0f}, {archive['evaluations']} evaluations; time {timing}"
+    )
+    if args.export and counts["episodes"] == counts["elites"]:
+        print(f"wrote {export_repertoire(args.out, args.export)}")
+    return 0
+
+
+def _figure1(args: argparse.Namespace) -> int:
+    from gpn_hil.cli.plots import plot_repertoire
+    from gpn_hil.learning.episodes import DatasetError, EpisodeStore
+    from gpn_hil.motion.retiming import ThrowRetimer
+    from gpn_hil.robot.baxter import BaxterModel
+    from gpn_hil.robot.kinematics import ArmKinematics
+    from robot_emulator.world import BaxterEmulator
+
+    try:
+        if args.dataset:
+            episodes = EpisodeStore(args.dataset).load()
+            policies, landing = episodes.policies, episodes.landing
+        else:
+            with np.load(args.repertoire) as data:
+                policies, landing = data["policies"], data["landing"]
+    except (DatasetError, OSError, KeyError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    model = BaxterModel()
+    retimer = ThrowRetimer(model)
+    rng = np.random.default_rng(args.seed)
+    chosen = rng.choice(len(policies), size=min(args.examples, len(policies)), replace=False)
+    with BaxterEmulator(model=model) as emulator:
+        examples = [emulator.execute(*_executable(retimer, policies[i])) for i in chosen]
+    path = plot_repertoire(
+        landing,
+        examples,
+        ArmKinematics(model),
+        Path(args.out),
+        title="gpn-hil QD repertoire (cf. paper Fig. 1)",
+    )
+    print(f"wrote {path}")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from gpn_hil.learning.generative.base import CheckpointError
+    from gpn_hil.learning.generative.flow import FlowConfig, FlowTrainer
+    from gpn_hil.learning.generative.gpn import GPNConfig, GPNTrainer
+    from gpn_hil.robot.baxter import BaxterModel
+
+    with np.load(args.repertoire) as data:
+        policies, landing = data["policies"], data["landing"]
+    landed = np.isfinite(landing).all(axis=1)
+    common = {"epochs": args.epochs, "seed": args.seed, "batch_size": args.batch_size}
+    if args.model == "gpn":
+        config = GPNConfig(**common, generator_steps=args.generator_steps)
+        trainer = GPNTrainer(policies[landed], landing[landed], config, BaxterModel())
+    else:
+        trainer = FlowTrainer(
+            policies[landed], landing[landed], FlowConfig(**common), BaxterModel()
+        )
+    out = Path(args.out)
+    if out.exists() and not args.restart:
+        try:
+            trainer.resume(out)
+        except CheckpointError as exc:
+            print(f"error: {exc} (or pass --restart to overwrite it)", file=sys.stderr)
+            return 2
+        print(f"resuming {out} at epoch {trainer.epoch}")
+    trainer.train(checkpoint=out)
+    if not trainer.history:
+        print("error: nothing trained (is --epochs above 0?)", file=sys.stderr)
+        return 2
+    last = trainer.history[-1]
+    losses = ", ".join(f"{k} {v:.4f}" for k, v in last.items() if k != "epoch")
+    print(f"epoch {last['epoch']}: {losses}")
+    _write_record(out, args, trainer)
+    print(f"wrote {out} and {out.with_suffix('.json')}")
+    return 0
+
+
+def _write_record(out: Path, args: argparse.Namespace, trainer) -> None:
+    # What made the checkpoint, beside it, as for the shipped repertoire.
+    from dataclasses import asdict
+
+    from gpn_hil.files import sha256_of, write_json
+    from gpn_hil.provenance import code_version
+
+    record = {
+        "created_by": "gpn-hil " + " ".join(sys.argv[1:]),
+        "seed": trainer.config.seed,
+        "model": trainer.family,
+        "config": asdict(trainer.config),
+        "repertoire": str(args.repertoire),
+        "dataset_sha256": trainer.checksum,
+        "epochs": trainer.epoch,
+        "final": trainer.history[-1],
+        "code_version": code_version(),
+        "checkpoint_sha256": sha256_of(out),
+    }
+    write_json(out.with_suffix(".json"), record)
+
+
+def _executable(retimer, policy: np.ndarray):
+    throw = retimer.retime(policy)
+    return throw.trajectory, throw.release_time
+
+
+def _attempt_line(attempt: dict) -> str:
+    error = "" if attempt.get("error_m") is None else f"{attempt['error_m'] * 100:6.1f} cm"
+    observed = attempt.get("observed")
+    where = "" if observed is None else f"landed ({observed[0]:+.2f}, {observed[1]:+.2f})"
+    return (
+        f"  attempt {attempt['number']:>2}: {attempt['outcome']:<16} {error:>9}  {where}"
+        f"  {attempt.get('reason', '')}".rstrip()
+    )
+
+
+def _throw(args: argparse.Namespace) -> int:
+    from gpn_hil.cli.plots import plot_attempts
+    from gpn_hil.hil.operator import Operator
+    from gpn_hil.interface.bus import open_session
+    from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
+
+    known = None
+    if args.known_obstacles:
+        try:
+            known = ObstacleMap.load(args.known_obstacles)
+        except ObstacleMapError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    print(
+        f"throw at ({args.target[0]:+.2f}, {args.target[1]:+.2f}), τ = {args.tol} m, "
+        f"at most {args.max_attempts} attempts"
+    )
+    with open_session(args.connect, args.listen) as session:
+        operator = Operator(session)
+        result, attempts = operator.throw(
+            args.target,
+            args.tol,
+            args.max_attempts,
+            known,
+            adapt=not args.no_adapt,
+            on_attempt=lambda a: print(_attempt_line(a), flush=True),
+            timeout_s=args.timeout,
+        )
+        operator.close()
+    path = plot_attempts(
+        np.asarray(args.target),
+        args.tol,
+        attempts,
+        Path(args.out),
+        obstacles=tuple(known.obstacles) if known else (),
+    )
+    if result["status"] == "hit":
+        print(f"HIT on attempt {result['hit_attempt']} of {args.max_attempts}; wrote {path}")
+        return 0
+    print(f"{result['status'].upper()}: {result.get('reason', '')}; wrote {path}")
+    return 1
+
+
+def _up(args: argparse.Namespace) -> int:
+    from gpn_hil.hil.stack import DaemonError, local_stack
+    from gpn_hil.interface.lifecycle import stop_on_signals
+
+    stop = stop_on_signals()
+    try:
+        if args.fast and args.backend != "emulator":
+            print("error: --fast is for the emulator backend only", file=sys.stderr)
+            return 2
+        with local_stack(
+            args.endpoint,
+            fast=args.fast,
+            model=args.model,
+            echo=args.verbose,
+            backend=args.backend,
+        ):
+            robot = "" if args.backend == "emulator" else ", the emulated robot on its wire"
+            print(
+                f"stack up on {args.endpoint}: router{robot}, gpn-hil-driver ({args.backend}), "
+                "gpn-hil-tracker, gpn-hil-planner. Ctrl-C stops it."
+            )
+            print(f"try: gpn-hil throw --target 1.0 -0.8 --connect {args.endpoint}", flush=True)
+            stop.wait()
+    except DaemonError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print("stack stopped")
+    return 0
+
+
+def _home(args: argparse.Namespace) -> int:
+    from gpn_hil.hil.stack import wait_for
+    from gpn_hil.interface import messages
+    from gpn_hil.interface.bus import open_session
+    from gpn_hil.robot.baxter import BaxterModel
+
+    latest: dict = {}
+    start = BaxterModel().start_pose
+    with open_session(args.connect, args.listen) as session:
+        subscribers = [
+            session.declare_subscriber(
+                key,
+                lambda s, key=key, kind=kind: latest.__setitem__(
+                    key, messages.decode(s.payload.to_bytes(), kind)
+                ),
+            )
+            for key, kind in (
+                (messages.DRIVER_STATUS_KEY, "gpn_hil_msgs/msg/DriverStatus"),
+                (messages.JOINT_STATES_KEY, "sensor_msgs/msg/JointState"),
+            )
+        ]
+        if not wait_for(lambda: len(latest) == 2, 3.0):
+            print("error: no arm driver answers on this endpoint", file=sys.stderr)
+            return 1
+        session.put(
+            messages.HOME_KEY, messages.encode(messages.message_type("std_msgs/msg/Empty")())
+        )
+
+        def at_start() -> bool:
+            away = np.abs(np.asarray(latest[messages.JOINT_STATES_KEY].position) - start).max()
+            return away < 0.02 and latest[messages.DRIVER_STATUS_KEY].state == "idle"
+
+        home = wait_for(at_start, args.timeout)
+        status = latest[messages.DRIVER_STATUS_KEY]
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    if home:
+        print("the arm is at the start pose")
+        return 0
+    print(f"error: not at the start pose: driver {status.state} ({status.reason})", file=sys.stderr)
+    return 1
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from gpn_hil.cli.demo import run_demo
+
+    return run_demo(Path(args.out), fast=args.fast, model=args.model, seed=args.seed)
+
+
+def _record(args: argparse.Namespace) -> int:
+    from gpn_hil.hil.recording import Recorder
+    from gpn_hil.interface.bus import open_session
+    from gpn_hil.interface.lifecycle import stop_on_signals
+
+    stop = stop_on_signals()
+    with open_session(args.connect, args.listen) as session:
+        recorder = Recorder(session, args.out)
+        print(f"recording every contract key to {args.out}; Ctrl-C stops", flush=True)
+        stop.wait(args.duration)
+        path = recorder.close()
+    total = sum(recorder.counts.values())
+    print(f"wrote {path}: {total} messages on {len(recorder.counts)} keys")
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from gpn_hil.hil.recording import replay
+    from gpn_hil.interface.bus import open_session
+
+    if not Path(args.file).is_file():
+        print(
+            f"error: {args.file} does not exist (record one with gpn-hil record)", file=sys.stderr
+        )
+        return 2
+    with open_session(args.connect, args.listen) as session:
+        time.sleep(0.5)  # let subscribers of the replayed keys connect
+        count = replay(session, args.file, args.speed)
+    print(f"replayed {count} messages from {args.file}")
+    return 0
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from gpn_hil.experiments import EXPERIMENTS
+    from gpn_hil.experiments.runner import run_experiments
+    from gpn_hil.experiments.settings import ExperimentSettings, SettingsError
+
+    overrides = {
+        name: value
+        for name, value in (
+            ("grid", args.grid),
+            ("throws", args.throws),
+            ("pool", args.pool),
+            ("maps", args.maps),
+            ("walls", args.walls),
+            ("ks", tuple(args.k) if args.k else None),
+            ("taus", tuple(args.tau) if args.tau else None),
+            (
+                "occlusion_rates",
+                tuple(round(p / 100, 6) for p in args.occlusion) if args.occlusion else None,
+            ),
+            ("seed", args.seed),
+            ("workers", args.workers),
+        )
+        if value is not None
+    }
+    try:
+        settings = (
+            ExperimentSettings.quick(**overrides) if args.quick else ExperimentSettings(**overrides)
+        )
+    except SettingsError as error:
+        print(f"gpn-hil experiment: refused before any work: {error}", file=sys.stderr)
+        return 2
+    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    command = "gpn-hil experiment " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [args.name])
+    results = run_experiments(names, settings, args.out, command, progress=not args.no_progress)
+    for name, result in results.items():
+        print(f"Experiment {name} ({result['wall_s']:.0f} s):")
+        for claim in result["claims"]:
+            verdict = {True: "agrees", False: "DIFFERS", None: "-"}[claim["agrees"]]
+            print(f"  [{verdict}] {claim['paper']}: {claim['result']}")
+    print(f"report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `gpn-hil` and its subcommands."""
+    parser = argparse.ArgumentParser(
+        prog="gpn-hil",
+        description=(
+            "Hardware-in-the-loop stack for Generative Policy Networks: an emulated Baxter "
+            "learns and executes diverse ball throws (Jegorova, Doncieux, Hospedales)."
+        ),
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    demo = sub.add_parser(
+        "throw-demo",
+        help="execute one throw in the pybullet Baxter emulator and plot it",
+        description=(
+            "Execute one throw in the headless pybullet Baxter emulator: the Eq. 3 cubic from the "
+            "start pose to the release state, a ruckig follow-through, release, flight to the "
+            "floor. Prints the landing point next to the forward model's prediction and saves a "
+            "PNG of the end-effector and ball trajectories."
+        ),
+    )
+    demo.add_argument(
+        "--policy",
+        type=float,
+        nargs=15,
+        metavar="V",
+        help="the 15 numbers θ_T (7 rad), θ̇_T (7 rad/s), t_T (s); default: a random valid "
+        "policy (see --seed) that throws forward without touching the robot",
+    )
+    demo.add_argument(
+        "--min-distance",
+        type=float,
+        default=1.5,
+        help="for a random policy: land at least this far from the robot, m (default 1.5)",
+    )
+    demo.add_argument("--seed", type=int, default=0, help="seed of the random policy (default 0)")
+    demo.add_argument(
+        "--max-tries", type=int, default=200, help="candidates to execute (default 200)"
+    )
+    demo.add_argument(
+        "--out", default="out/throw_demo.png", help="PNG to write (default out/throw_demo.png)"
+    )
+    demo.add_argument(
+        "--realtime", action="store_true", help="pace the simulation to the wall clock"
+    )
+    demo.set_defaults(handler=_throw_demo)
+
+    collect = sub.add_parser(
+        "collect",
+        help="QD search for a repertoire of throws, each executed in the emulator",
+        description=(
+            "Quality-diversity search (CMA-MAE, pyribs) over 15-D throw policies inside Baxter's "
+            "limits, keeping throws that ruckig can retime and python-fcl finds collision-free; "
+            "measures: landing x, y, apex height, heading offset. Every kept throw is then "
+            "executed in the pybullet emulator on all workers and stored, shard by shard, in a "
+            "versioned dataset. Interrupt it at any time: rerunning the same command resumes."
+        ),
+    )
+    collect.add_argument("--out", default="out/repertoire", help="dataset directory")
+    collect.add_argument("--episodes", type=int, default=15_000, help="throws to keep (15000)")
+    collect.add_argument("--seed", type=int, default=0, help="seed of the whole collection (0)")
+    collect.add_argument("--workers", type=int, default=2, help="emulator processes (2)")
+    collect.add_argument("--quick", action="store_true", help="a small collection (~1 minute)")
+    collect.add_argument(
+        "--export", metavar="NPZ", help="when complete, also write the compact repertoire here"
+    )
+    collect.set_defaults(handler=_collect)
+
+    figure = sub.add_parser(
+        "figure1",
+        help="plot the repertoire like the paper's Fig. 1",
+        description=(
+            "Heat map of landing points (50×50 bins) and example arm/ball/landing trajectories "
+            "re-executed in the emulator, from the shipped repertoire or a collected dataset."
+        ),
+    )
+    figure.add_argument(
+        "--repertoire",
+        default=str(shipped.REPERTOIRE),
+        help="compact repertoire .npz (default: the one shipped)",
+    )
+    figure.add_argument("--dataset", help="a collected dataset directory instead")
+    figure.add_argument("--examples", type=int, default=12, help="example throws to draw (12)")
+    figure.add_argument("--seed", type=int, default=0, help="which examples (0)")
+    figure.add_argument("--out", default="out/figure1.png", help="PNG to write")
+    figure.set_defaults(handler=_figure1)
+
+    train = sub.add_parser(
+        "train",
+        help="train the GPN, p(policy | landing point), on a repertoire",
+        description=(
+            "Train a generative policy model on a repertoire's policies and landing points. "
+            "--model gpn (default) is the paper's conditional GAN (Eq. 2): Adam lr 2e-4, batch "
+            "250, 1000 epochs, 20 generator updates per discriminator update. --model flow is "
+            "conditional flow matching over the same policies (Adam lr 1e-3, batch 250, 1000 "
+            "epochs), sampled through the same interface. Checkpoints are written atomically "
+            "every 50 epochs; rerunning the same command resumes from the checkpoint."
+        ),
+    )
+    train.add_argument(
+        "--model",
+        choices=("gpn", "flow"),
+        default="gpn",
+        help="generator family: the paper's GAN (gpn) or conditional flow matching (flow)",
+    )
+    train.add_argument(
+        "--repertoire",
+        default=str(shipped.REPERTOIRE),
+        help="compact repertoire .npz (default: the one shipped)",
+    )
+    train.add_argument("--out", default="out/gpn.pt", help="checkpoint to write (out/gpn.pt)")
+    train.add_argument("--epochs", type=int, default=1000, help="total epochs (1000)")
+    train.add_argument("--batch-size", type=int, default=250, help="batch size (250)")
+    train.add_argument(
+        "--generator-steps",
+        type=int,
+        default=20,
+        help="gpn only: generator updates per discriminator update (20)",
+    )
+    train.add_argument("--seed", type=int, default=0, help="seed (0)")
+    train.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")
+    train.set_defaults(handler=_train)
+
+    from gpn_hil.interface.bus import add_endpoint_arguments
+
+    throw = sub.add_parser(
+        "throw",
+        help="ask the running planner for a throw and watch it retry until it hits",
+        description=(
+            "Send a throw request to the running stack (gpn-hil up, or daemons on several "
+            "hosts): the planner samples, filters, executes and retries with new samples until "
+            "the tracker sees the ball land within the tolerance or the attempts run out. Every "
+            "attempt is printed as it happens; a PNG of the attempts is written at the end. "
+            "Exit status 0 on a hit, 1 on a miss or error."
+        ),
+    )
+    throw.add_argument("--target", type=float, nargs=2, required=True, metavar=("X", "Y"))
+    throw.add_argument("--tol", type=float, default=0.1, help="tolerance τ, m (0.1)")
+    throw.add_argument("--max-attempts", type=int, default=10, help="attempt budget (10)")
+    throw.add_argument(
+        "--known-obstacles", help="obstacle map JSON the planner may check candidates against"
+    )
+    throw.add_argument(
+        "--no-adapt",
+        action="store_true",
+        help="do not shift the condition by the observed miss (the paper's plain resampling)",
+    )
+    throw.add_argument("--out", default="out/throw.png", help="PNG of the attempts")
+    throw.add_argument("--timeout", type=float, default=600.0, help="s to wait for the result")
+    add_endpoint_arguments(throw)
+    throw.set_defaults(handler=_throw)
+
+    up = sub.add_parser(
+        "up",
+        help="start router, arm driver (emulator), tracker and planner locally until Ctrl-C",
+        description=(
+            "Bring the whole stack up on this machine: a zenoh router on --endpoint and the "
+            "three daemons connected to it. Ctrl-C shuts every process down cleanly."
+        ),
+    )
+    up.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="router endpoint")
+    up.add_argument("--fast", action="store_true", help="emulator faster than real time")
+    up.add_argument("--model", help="generative model checkpoint for the planner")
+    up.add_argument(
+        "--backend",
+        choices=("emulator", "baxter", "ros2_control"),
+        default="emulator",
+        help="arm driver backend; baxter and ros2_control drive the pybullet Baxter "
+        "impersonating that robot on its own wire protocol (real time)",
+    )
+    up.set_defaults(handler=_up)
+
+    home = sub.add_parser(
+        "home",
+        help="drive the arm to the start pose (after a stopped throw on a real arm)",
+        description=(
+            "Send robot/right_arm/home: an idle driver drives the arm to the start pose, where "
+            "every throw starts. The router lets only user 'planner' send it. Waits for the "
+            "driver to be idle again; exit status 0 when it is back at the start pose."
+        ),
+    )
+    home.add_argument("--timeout", type=float, default=30.0, help="s to wait (30)")
+    add_endpoint_arguments(home)
+    home.set_defaults(handler=_home)
+
+    demo_stack = sub.add_parser(
+        "demo",
+        help="the main job: bring the stack up, throw at targets around a wall, print outcomes",
+        description=(
+            "Bring the stack up locally (emulated Baxter, emulated OptiTrack, planner with the "
+            "shipped model), place a wall, throw at a few targets (one in the open, one behind "
+            "the wall unknown to the planner, the same with the wall known), print every "
+            "attempt and the outcome, write a PNG per target, and shut the stack down."
+        ),
+    )
+    demo_stack.add_argument("--out", default="out/demo", help="folder for the PNGs")
+    demo_stack.add_argument("--fast", action="store_true", help="emulator faster than real time")
+    demo_stack.add_argument("--model", help="generative model checkpoint for the planner")
+    demo_stack.add_argument("--seed", type=int, default=0, help="planner sampling seed (0)")
+    demo_stack.set_defaults(handler=_demo)
+
+    record = sub.add_parser(
+        "record",
+        help="record every contract key of a running session to MCAP",
+        description=(
+            "Record the session's traffic (joint states, throws, ground truth, mocap frames, "
+            "landing events, requests, attempts, results, ...) to an MCAP file that opens in "
+            "standard robotics viewers (ROS 2 schemas, CDR). Stops on Ctrl-C or --duration."
+        ),
+    )
+    record.add_argument("--out", default="out/session.mcap", help="MCAP file to write")
+    record.add_argument("--duration", type=float, help="stop after this many seconds")
+    add_endpoint_arguments(record)
+    record.set_defaults(handler=_record)
+
+    replay_parser = sub.add_parser(
+        "replay",
+        help="put a recorded MCAP session back on the bus at its recorded pace",
+        description="Replay an MCAP recording of gpn-hil record onto the same keys.",
+    )
+    replay_parser.add_argument("file", help="MCAP file written by gpn-hil record")
+    replay_parser.add_argument("--speed", type=float, default=1.0, help="time factor (1.0)")
+    add_endpoint_arguments(replay_parser)
+    replay_parser.set_defaults(handler=_replay)
+
+    experiment = sub.add_parser(
+        "experiment",
+        help="reproduce the paper's experiments 1-4 in the emulator and write a report",
+        description=(
+            "Run the paper's section IV experiments on this stack's emulator and write "
+            "OUT/report.md (a 'paper's claim | this stack's result' table per experiment), the "
+            "figures (PNG) and OUT/results.json with every number. 1: conditional throwing "
+            "(Figs. 2-3); 2: random occlusions, SuccessesProportion(k, tau) (Fig. 4); 3: a wall "
+            "between robot and target, five methods (Fig. 5); 4: a target every repertoire "
+            "throw is blocked from (Fig. 6). Experiments 1-3 run under the paper's raw protocol "
+            "and the live planner's filtered one. Finished stages are cached in OUT/cache: an "
+            "interrupted run resumes. Defaults are the paper's sizes."
+        ),
+    )
+    experiment.add_argument("name", choices=["1", "2", "3", "4", "all"], help="which experiment")
+    experiment.add_argument(
+        "--quick", action="store_true", help="a reduced run (2x2 grid, 4 throws, 20 maps)"
+    )
+    experiment.add_argument("--out", default="report", help="report folder (default: report)")
+    experiment.add_argument("--grid", type=int, help="targets per side of the grid (paper: 5)")
+    experiment.add_argument("--throws", type=int, help="throws per target (paper: 10)")
+    experiment.add_argument("--pool", type=int, help="candidates the planner protocol ranks (64)")
+    experiment.add_argument("--maps", type=int, help="obstacle maps per occlusion rate (1000)")
+    experiment.add_argument("--walls", type=int, help="goal/wall setups of experiment 3 (4)")
+    experiment.add_argument("--k", type=int, nargs="+", help="minimum hits k (paper: 1..9)")
+    experiment.add_argument("--tau", type=float, nargs="+", help="hit radii, m (0, 0.1, .., 1)")
+    experiment.add_argument(
+        "--occlusion",
+        type=float,
+        nargs="+",
+        metavar="PERCENT",
+        help="occlusion rates in percent (1..8)",
+    )
+    experiment.add_argument("--seed", type=int, help="seed of every draw (0)")
+    experiment.add_argument("--workers", type=int, help="emulator processes (2)")
+    experiment.add_argument("--no-progress", action="store_true", help="no progress bars")
+    experiment.set_defaults(handler=_experiment)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `gpn-hil` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if args.command is None:
+        parser.print_help()
+        return 0
+    return args.handler(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,190 @@
+"""Figures: the arm and ball trajectories of executed throws."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures go to files
+import matplotlib.pyplot as plt
+import numpy as np
+
+from gpn_hil.motion.obstacles import BoxObstacle
+from gpn_hil.robot.kinematics import ArmKinematics
+from robot_emulator.world import ThrowResult
+
+
+def plot_throws(
+    results: list[ThrowResult],
+    kinematics: ArmKinematics,
+    path: Path,
+    title: str = "",
+    obstacles: tuple[BoxObstacle, ...] = (),
+    targets: np.ndarray | None = None,
+) -> Path:
+    """Save a PNG of executed throws: a 3-D view and a top view.
+
+    The end-effector path is red, the ball in flight blue and the landing points magenta, as in
+    the paper's Fig. 1; Baxter stands at (0, 0) facing +x.
+
+    Args:
+        results: executed throws.
+        kinematics: to turn the measured joint angles into end-effector positions.
+        path: PNG file to write (parent folders are created).
+        title: figure title.
+        obstacles: boxes to outline in the top view.
+        targets: optional (T, 2) target points to mark.
+
+    Returns:
+        The written path.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(12, 5.5))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    ax2 = fig.add_subplot(1, 2, 2)
+    for result in results:
+        tool = kinematics.forward(result.arm_positions)["tool_position"]
+        ball = result.ball_positions
+        ax3.plot(*tool.T, color="red", lw=1.2)
+        ax3.plot(*ball.T, color="tab:blue", lw=1.0)
+        ax2.plot(tool[:, 0], tool[:, 1], color="red", lw=1.2)
+        ax2.plot(ball[:, 0], ball[:, 1], color="tab:blue", lw=1.0)
+        if result.landing_point is not None:
+            x, y = result.landing_point
+            ax3.scatter([x], [y], [0.0], color="magenta", s=20)
+            ax2.scatter([x], [y], color="magenta", s=20, zorder=3)
+    for box in obstacles:
+        ax2.fill(*box.footprint().T, color="0.6", alpha=0.6)
+    if targets is not None:
+        ax2.scatter(targets[:, 0], targets[:, 1], marker="x", color="k", s=40, zorder=4)
+    ax2.scatter([0], [0], marker="s", color="k", s=60, label="Baxter (facing +x)")
+    ax2.set_xlabel("x (m)")
+    ax2.set_ylabel("y (m)")
+    ax2.set_aspect("equal", adjustable="datalim")
+    ax2.grid(alpha=0.3)
+    ax2.legend(loc="best", fontsize=8)
+    ax2.set_title("top view")
+    return _finish(fig, ax3, "end effector (red), ball (blue), landing (magenta)", title, path)
+
+
+def _finish(fig: plt.Figure, ax3: plt.Axes, subtitle: str, title: str, path: Path) -> Path:
+    # Shared by the figures: label the 3-D view, title, save, free the figure.
+    ax3.set_xlabel("x (m)")
+    ax3.set_ylabel("y (m)")
+    ax3.set_zlabel("z (m)")
+    ax3.set_title(subtitle)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_repertoire(
+    landing: np.ndarray,
+    examples: list[ThrowResult],
+    kinematics: ArmKinematics,
+    path: Path,
+    title: str = "",
+    bins: int = 50,
+) -> Path:
+    """The paper's Fig. 1: landing-point frequency (bins × bins heat map) and example throws.
+
+    Args:
+        landing: (N, 2) landing points of the repertoire, m.
+        examples: a few executed throws to draw (red end effector, blue ball, magenta landing).
+        kinematics: to turn joint angles into end-effector positions.
+        path: PNG to write.
+        title: figure title.
+        bins: heat-map bins per axis.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(13, 5.5))
+    heat = fig.add_subplot(1, 2, 1)
+    landed = landing[np.isfinite(landing).all(axis=1)]
+    span = max(np.abs(landed).max() * 1.05, 0.5)
+    counts, xe, ye = np.histogram2d(
+        landed[:, 0], landed[:, 1], bins=bins, range=[[-span, span], [-span, span]]
+    )
+    image = heat.imshow(
+        counts.T,
+        origin="lower",
+        extent=[xe[0], xe[-1], ye[0], ye[-1]],
+        cmap="viridis",
+        interpolation="nearest",
+    )
+    fig.colorbar(image, ax=heat, label="landings per bin")
+    heat.scatter([0], [0], marker="s", color="red", s=50, label="Baxter (facing +x)")
+    heat.set_xlabel("x (m)")
+    heat.set_ylabel("y (m)")
+    heat.set_title(f"{len(landed)} landing points, {bins}×{bins} bins")
+    heat.legend(loc="upper right", fontsize=8)
+    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    for result in examples:
+        tool = kinematics.forward(result.arm_positions)["tool_position"]
+        ax3.plot(*tool.T, color="red", lw=1.0)
+        ax3.plot(*result.ball_positions.T, color="tab:blue", lw=0.8)
+        if result.landing_point is not None:
+            ax3.scatter(*result.landing_point, 0.0, color="magenta", s=12)
+    return _finish(fig, ax3, "example throws: end effector, ball, landing", title, path)
+
+
+_OUTCOME_STYLE = {
+    "hit": ("tab:green", "o"),
+    "miss": ("tab:orange", "x"),
+    "ball blocked": ("tab:red", "s"),
+}
+
+
+def plot_attempts(
+    target: np.ndarray,
+    tolerance: float,
+    attempts: list[dict],
+    path: Path,
+    obstacles: tuple[BoxObstacle, ...] = (),
+    title: str = "",
+) -> Path:
+    """Save a top-view PNG of a retry-until-hit request: the target and its τ circle, each
+    attempt's predicted landing (small dot, numbered) and observed landing (by outcome), and the
+    obstacles. Baxter stands at (0, 0) facing +x.
+
+    Args:
+        target: (2,) m. tolerance: τ, m.
+        attempts: the planner's attempt records (dicts as published on planner/attempts).
+        path: PNG file to write (parent folders are created).
+        obstacles: boxes to outline.
+        title: figure title.
+    """
+    fig, ax = plt.subplots(figsize=(6.4, 6.0))
+    ax.add_patch(plt.Circle(tuple(target), tolerance, color="tab:green", alpha=0.15))
+    ax.plot(*target, marker="*", color="tab:green", markersize=14, label="target")
+    for box in obstacles:
+        corners = np.vstack([box.footprint(), box.footprint()[:1]])
+        ax.plot(corners[:, 0], corners[:, 1], color="black", linewidth=2)
+    ax.plot(0, 0, marker="^", color="black", markersize=10, label="Baxter")
+    for attempt in attempts:
+        if attempt.get("predicted") is not None:
+            ax.plot(*attempt["predicted"], ".", color="tab:gray")
+            ax.annotate(str(attempt["number"]), attempt["predicted"], fontsize=8, color="tab:gray")
+        if attempt.get("observed") is not None:
+            color, marker = _OUTCOME_STYLE.get(attempt["outcome"], ("tab:purple", "d"))
+            ax.plot(*attempt["observed"], marker=marker, color=color, linestyle="none")
+            ax.annotate(str(attempt["number"]), attempt["observed"], fontsize=9, color=color)
+    for outcome, (color, marker) in _OUTCOME_STYLE.items():
+        ax.plot([], [], marker=marker, color=color, linestyle="none", label=f"observed: {outcome}")
+    ax.plot([], [], ".", color="tab:gray", label="predicted (forward model)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title or f"target {np.round(target, 2).tolist()}, τ = {tolerance} m")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return path

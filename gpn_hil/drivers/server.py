@@ -1,0 +1,295 @@
+"""Serving any `ArmDriver` on the contract, with the safety that does not depend on the backend.
+
+`DriverServer` subscribes to throw commands, e-stop, the planner's heartbeat and obstacle maps;
+publishes joint states (100 Hz), driver status (10 Hz and on every change) and one execution
+result per accepted throw. It owns the state machine:
+
+    idle ──valid command──▶ executing ──done──▶ idle
+      ▲                        │ e-stop (any time)
+      └──e-stop cleared── estop ◀┘            fault: the backend reports one; no command runs
+
+On robot/right_arm/home (std_msgs/Empty) an idle driver drives the arm to the start pose, where
+every throw starts (after a stopped throw a real arm is left where it stopped).
+
+A command is accepted only when idle and after every check of `validate_throw`; a refused
+command changes nothing and its reason goes out in the status (`reason`, `rejected` count).
+Mid-throw, the arm holds its position at once on e-stop, or when the planner's heartbeat has been
+silent for `SafetySettings.watchdog_s` (the watchdog).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+
+import numpy as np
+
+from gpn_hil.interface import messages
+from gpn_hil.interface.arm import (
+    ESTOP,
+    EXECUTING,
+    FAULT,
+    IDLE,
+    STOPPED,
+    ArmDriver,
+    CommandRejectedError,
+    SafetySettings,
+    joint_state_msg,
+    validate_throw,
+)
+
+logger = logging.getLogger(__name__)
+
+
+class DriverServer:
+    """The contract around one driver.
+
+    Args:
+        driver: a connected `ArmDriver`.
+        session: an open zenoh session.
+        settings: `SafetySettings`.
+        state_hz: joint-state rate.
+    """
+
+    def __init__(
+        self,
+        driver: ArmDriver,
+        session,
+        settings: SafetySettings | None = None,
+        state_hz: float = 100.0,
+    ) -> None:
+        self.driver = driver
+        self.session = session
+        self.settings = settings or SafetySettings()
+        self.state_period = 1.0 / state_hz
+        self.state = IDLE
+        self.reason = ""
+        self.throw_id = 0
+        self.rejected = 0
+        self._estop = threading.Event()
+        self._last_heartbeat = 0.0
+        self._stop_reason = ""
+        self._inbox: queue.Queue = queue.Queue()
+        self._lock = threading.Lock()
+        self._running = threading.Event()
+        self._running.set()
+        self._states = session.declare_publisher(messages.JOINT_STATES_KEY)
+        self._status = session.declare_publisher(messages.DRIVER_STATUS_KEY)
+        self._results = session.declare_publisher(messages.EXECUTION_KEY)
+        self._subscribers = [
+            session.declare_subscriber(messages.THROW_KEY, lambda s: self._inbox.put(("throw", s))),
+            session.declare_subscriber(
+                messages.OBSTACLES_KEY, lambda s: self._inbox.put(("obstacles", s))
+            ),
+            session.declare_subscriber(messages.HOME_KEY, lambda s: self._inbox.put(("home", s))),
+            session.declare_subscriber(messages.ESTOP_KEY, self._on_estop),
+            session.declare_subscriber(messages.HEARTBEAT_KEY, self._on_heartbeat),
+        ]
+        self._threads = [
+            threading.Thread(target=self._publish_states, name="joint-states", daemon=True),
+            threading.Thread(target=self._publish_status_periodically, name="status", daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    # -- inputs that act at once --------------------------------------------------------------
+
+    def _on_estop(self, sample) -> None:
+        try:
+            engaged = messages.decode(sample.payload.to_bytes(), "std_msgs/msg/Bool").data
+        except messages.MessageError as exc:
+            self._refuse(f"bad e-stop message: {exc}")
+            return
+        if engaged:
+            self._estop.set()
+            self._stop_reason = "e-stop"
+            self.driver.stop()
+            self._set(ESTOP, "e-stop engaged")
+            logger.warning("e-stop engaged")
+        elif self.state == ESTOP:
+            self._estop.clear()
+            self._set(IDLE, "e-stop cleared")
+            logger.warning("e-stop cleared")
+
+    def _on_heartbeat(self, sample) -> None:
+        try:
+            messages.decode(sample.payload.to_bytes(), "std_msgs/msg/Header")
+        except messages.MessageError as exc:
+            self._refuse(f"bad heartbeat: {exc}")
+            return
+        self._last_heartbeat = time.monotonic()
+
+    # -- state and status ---------------------------------------------------------------------
+
+    def _set(self, state: str, reason: str = "") -> None:
+        with self._lock:
+            self.state, self.reason = state, reason
+        self.publish_status()
+
+    def _refuse(self, reason: str) -> None:
+        with self._lock:
+            self.rejected += 1
+            self.reason = reason
+        logger.warning("refused: %s", reason)
+        self.publish_status()
+
+    def publish_status(self) -> None:
+        with self._lock:
+            msg = messages.message_type("gpn_hil_msgs/msg/DriverStatus")(
+                header=messages.header(time.time(), "base"),
+                backend=self.driver.backend,
+                state=self.state,
+                reason=self.reason,
+                throw_id=self.throw_id,
+                rejected=self.rejected,
+            )
+        self._status.put(messages.encode(msg))
+
+    def _publish_status_periodically(self) -> None:
+        while self._running.is_set():
+            fault = self.driver.fault()
+            if fault and self.state != FAULT:
+                self.driver.stop()
+                self._set(FAULT, fault)
+            elif not fault and self.state == FAULT:
+                self._set(IDLE, "fault cleared")
+            else:
+                self.publish_status()
+            time.sleep(0.1)
+
+    def _publish_states(self) -> None:
+        next_time = time.monotonic()
+        while self._running.is_set():
+            stamp, q, qd = self.driver.joint_state()
+            if np.isfinite(q).all():
+                self._states.put(
+                    messages.encode(joint_state_msg(stamp, self.driver.joint_names, q, qd))
+                )
+            next_time += self.state_period
+            delay = next_time - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_time = time.monotonic()
+
+    # -- the serving loop ----------------------------------------------------------------------
+
+    def poll(self, timeout: float = 0.1) -> None:
+        """Handle one queued command or obstacle map, if any arrives within `timeout`."""
+        try:
+            kind, sample = self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            return
+        payload = sample.payload.to_bytes()
+        if kind == "obstacles":
+            self._handle_obstacles(payload)
+        elif kind == "home":
+            self._handle_home(payload)
+        else:
+            self._handle_throw(payload)
+
+    def _handle_obstacles(self, payload: bytes) -> None:
+        from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
+
+        if self.state == EXECUTING:
+            self._refuse("obstacle map refused: a throw is executing")
+            return
+        try:
+            obstacles = ObstacleMap.from_dict(json.loads(payload), messages.OBSTACLES_KEY)
+        except (ValueError, ObstacleMapError) as exc:
+            self._refuse(f"bad obstacle map: {exc}")
+            return
+        placed = self.driver.set_obstacles(tuple(obstacles.obstacles))
+        logger.info(
+            "obstacle map with %d boxes (%s)",
+            len(obstacles.obstacles),
+            "placed" if placed else "noted",
+        )
+
+    def _handle_home(self, payload: bytes) -> None:
+        try:
+            messages.decode(payload, "std_msgs/msg/Empty")
+        except messages.MessageError as exc:
+            self._refuse(f"bad home command: {exc}")
+            return
+        if self.state != IDLE:
+            self._refuse(f"home refused: the driver is {self.state} ({self.reason})")
+            return
+        self._set(EXECUTING, "driving to the start pose")
+        # Only the e-stop can stop a homing move: no planner sends heartbeats for it.
+        report = self.driver.home(lambda t, q, qd: not self._estop.is_set())
+        logger.info("home: %s %s", report.outcome, report.reason)
+        if self._estop.is_set():
+            self._set(ESTOP, "e-stop engaged")
+        else:
+            self._set(IDLE, f"home: {report.outcome} {report.reason}".strip())
+
+    def _handle_throw(self, payload: bytes) -> None:
+        try:
+            msg = messages.decode(payload, "gpn_hil_msgs/msg/ThrowCommand")
+        except messages.MessageError as exc:
+            self._refuse(f"bad throw command: {exc}")
+            return
+        if self.state != IDLE:
+            self._refuse(
+                f"throw {msg.throw_id} refused: the driver is {self.state} ({self.reason})"
+            )
+            return
+        _, present, _ = self.driver.joint_state()
+        try:
+            trajectory, release = validate_throw(msg, self.driver.limits, present, self.settings)
+        except CommandRejectedError as exc:
+            self._refuse(f"throw {msg.throw_id} refused: {exc}")
+            return
+        with self._lock:
+            self.throw_id = msg.throw_id
+        self._stop_reason = ""
+        self._last_heartbeat = time.monotonic()
+        self._set(EXECUTING, "")
+        report = self.driver.execute(msg.throw_id, trajectory, release, self._monitor)
+        if report.outcome == STOPPED and self._stop_reason:
+            report = type(report)(STOPPED, self._stop_reason, report.release_time)
+        result = messages.message_type("gpn_hil_msgs/msg/ExecutionResult")(
+            header=messages.header(time.time(), "base"),
+            throw_id=msg.throw_id,
+            outcome=report.outcome,
+            reason=report.reason,
+            release_time=float("nan") if report.release_time is None else report.release_time,
+        )
+        self._results.put(messages.encode(result))
+        logger.info("throw %d: %s %s", msg.throw_id, report.outcome, report.reason)
+        if self._estop.is_set():
+            self._set(ESTOP, "e-stop engaged")
+        else:
+            self._set(IDLE, report.reason)
+
+    def _monitor(self, t: float, q: np.ndarray, qd: np.ndarray) -> bool:
+        if self._estop.is_set():
+            return False
+        silent = time.monotonic() - self._last_heartbeat
+        if silent > self.settings.watchdog_s:
+            self._stop_reason = f"watchdog: planner silent for {silent:.2f} s"
+            logger.warning(self._stop_reason)
+            return False
+        return True
+
+    def serve(self, stop: threading.Event) -> None:
+        """Serve until `stop` is set."""
+        self.publish_status()
+        while not stop.is_set():
+            try:
+                self.poll()
+            except Exception:  # a bug must not take the driver down; the arm holds
+                logger.exception("internal error; holding the arm and going on")
+                self.driver.stop()
+                self._set(IDLE, "internal error (see the driver's log)")
+
+    def close(self) -> None:
+        self._running.clear()
+        for thread in self._threads:
+            thread.join(timeout=1)
+        for subscriber in self._subscribers:
+            subscriber.undeclare()

@@ -1,0 +1,470 @@
+"""What every generative policy model shares: p(π | c) behind one training and sampling interface.
+
+A family (the paper's GAN in `generative.gpn`, conditional flow matching in `generative.flow`)
+supplies its networks, one epoch of training and one draw; this module supplies the rest, so
+that client code is identical whichever family a checkpoint holds:
+
+    sampler = load_sampler("gpn_hil/data/gpn.pt")        # or a flow checkpoint
+    samples = sampler.sample(targets, 64)                # Samples: (M, n, 15) policies, ...
+
+- `Normalizer`: policies to [−1, 1] by Baxter's limits, landing points by the training area.
+- Checkpoints: one format for all families (networks, optimisers, RNG, normaliser, provenance),
+  written atomically, refused with a message naming the file and `gpn-hil train` when missing,
+  corrupt, from another family, network or dataset.
+- `PolicyModelTrainer`: seeded, deterministic, resumable training with a progress bar.
+- `PolicySampler`: condition checks, extrapolation flags and ranking.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import io
+import itertools
+import json
+from abc import ABC, abstractmethod
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from gpn_hil.files import write_atomic
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw.policy import policy_lower_upper, validate_policies
+
+CHECKPOINT_FORMAT = "gpn-hil/gpn-checkpoint"
+CHECKPOINT_VERSION = 1
+# The module that implements each family; a checkpoint names its family ("gpn" if it predates
+# the field, as the shipped model does).
+FAMILIES = {"gpn": "gpn_hil.learning.generative.gpn", "flow": "gpn_hil.learning.generative.flow"}
+# Landing-area occupancy grid used to flag extrapolated conditions, m per cell.
+_AREA_CELL = 0.1
+_HINT = "make one with: gpn-hil train"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used; the message names the file and the command to make one."""
+
+
+@dataclass(frozen=True)
+class Normalizer:
+    """Maps policies to [−1, 1] by Baxter's limits and landings to [−1, 1] by the training area.
+
+    Attributes:
+        policy_low, policy_high: (15,) box of valid policies.
+        landing_low, landing_high: (2,) bounding box of the training landing points, m.
+    """
+
+    policy_low: np.ndarray
+    policy_high: np.ndarray
+    landing_low: np.ndarray
+    landing_high: np.ndarray
+
+    def policy_to_unit(self, policies: np.ndarray) -> np.ndarray:
+        return 2 * (policies - self.policy_low) / (self.policy_high - self.policy_low) - 1
+
+    def policy_from_unit(self, unit: np.ndarray) -> np.ndarray:
+        policies = self.policy_low + (unit + 1) / 2 * (self.policy_high - self.policy_low)
+        return np.clip(policies, self.policy_low, self.policy_high)  # float rounding at ±1
+
+    def landing_to_unit(self, landing: np.ndarray) -> np.ndarray:
+        return 2 * (landing - self.landing_low) / (self.landing_high - self.landing_low) - 1
+
+    def landing_from_unit(self, unit: np.ndarray) -> np.ndarray:
+        return self.landing_low + (unit + 1) / 2 * (self.landing_high - self.landing_low)
+
+    def to_dict(self) -> dict:
+        return {k: np.asarray(v).tolist() for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Normalizer:
+        return cls(**{k: np.asarray(v, float) for k, v in data.items()})
+
+
+def dataset_checksum(policies: np.ndarray, landing: np.ndarray) -> str:
+    """SHA-256 of the training arrays (float64, C order)."""
+    digest = hashlib.sha256()
+    for array in (policies, landing):
+        digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    return digest.hexdigest()
+
+
+def network_signature(networks: dict[str, nn.Module]) -> str:
+    """Identifies a network definition: the parameter names and shapes of each part."""
+    shapes = {
+        f"{part}.{name}": list(tensor.shape)
+        for part, module in networks.items()
+        for name, tensor in module.state_dict().items()
+    }
+    return hashlib.sha256(json.dumps(shapes, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def mlp(sizes: list[int], batch_norm: bool, activation: type[nn.Module]) -> nn.Sequential:
+    """Fully connected layers of `sizes`; each hidden one gets (batch norm and) the activation."""
+    layers: list[nn.Module] = []
+    for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
+        layers.append(nn.Linear(fan_in, fan_out))
+        if i < len(sizes) - 2:
+            if batch_norm:
+                layers.append(nn.BatchNorm1d(fan_out))
+            layers.append(activation())
+    return nn.Sequential(*layers)
+
+
+def _family(name: str):
+    if name not in FAMILIES:
+        raise CheckpointError(f"unknown model family {name!r}; known: {', '.join(FAMILIES)}")
+    return importlib.import_module(FAMILIES[name])
+
+
+@dataclass(frozen=True)
+class LandingArea:
+    """Where training landing points lie: a 10 cm occupancy grid, dilated by one cell. A
+    condition in an empty cell is an extrapolation.
+
+    Attributes:
+        origin: (2,) corner of cell (0, 0), m. occupied: (X, Y) bool grid.
+    """
+
+    origin: np.ndarray
+    occupied: np.ndarray
+
+    @classmethod
+    def of(cls, landing: np.ndarray) -> LandingArea:
+        """The area of (N, 2) landing points."""
+        low = np.floor(landing.min(axis=0) / _AREA_CELL) * _AREA_CELL - _AREA_CELL
+        cells = np.floor((landing - low) / _AREA_CELL).astype(int)
+        grid = np.zeros(cells.max(axis=0) + 2, dtype=bool)
+        grid[cells[:, 0], cells[:, 1]] = True
+        dilated = grid.copy()
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                dilated |= np.roll(np.roll(grid, dx, axis=0), dy, axis=1)
+        return cls(low, dilated)
+
+    def to_dict(self) -> dict:
+        return {"origin": np.asarray(self.origin).tolist(), "occupied": self.occupied.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> LandingArea:
+        return cls(np.asarray(data["origin"], float), np.asarray(data["occupied"], dtype=bool))
+
+    def outside(self, conditions: np.ndarray) -> np.ndarray:
+        """(M,) whether each (M, 2) condition lies outside the area."""
+        cells = np.floor((conditions - self.origin) / _AREA_CELL).astype(int)
+        inside = ((cells >= 0) & (cells < self.occupied.shape)).all(axis=1)
+        result = np.ones(len(conditions), dtype=bool)
+        result[inside] = ~self.occupied[cells[inside, 0], cells[inside, 1]]
+        return result
+
+
+def _check_training_data(policies: np.ndarray, landing: np.ndarray, model: BaxterModel) -> None:
+    if landing.ndim != 2 or landing.shape[1] != 2 or len(landing) != len(policies):
+        raise ValueError(
+            f"need (N, 15) policies and (N, 2) landing points, got {policies.shape} and "
+            f"{landing.shape}"
+        )
+    validate_policies(policies, model)
+    if not np.isfinite(landing).all():
+        raise ValueError("landing points must be finite (drop episodes that did not land)")
+
+
+def load_checkpoint(path: str | Path, architecture: dict | None = None) -> tuple[dict, dict]:
+    """Read a checkpoint of any family: (state, meta). Checks format, version and definition.
+
+    Args:
+        path: the checkpoint file.
+        architecture: if given, the network shape settings the caller expects.
+
+    Raises:
+        CheckpointError: missing, corrupt, another format, or a network definition that does not
+            match `architecture` (or this code's) — naming the file and `gpn-hil train`.
+    """
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        meta = json.loads(state["meta"])
+    except FileNotFoundError as exc:
+        raise CheckpointError(f"{path} does not exist; {_HINT}") from exc
+    except Exception as exc:  # torch raises many types for truncated or foreign files
+        raise CheckpointError(f"{path} is not a readable GPN checkpoint ({exc}); {_HINT}") from exc
+    if meta.get("format") != CHECKPOINT_FORMAT or meta.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT} v{CHECKPOINT_VERSION}; {_HINT}")
+    meta.setdefault("model", "gpn")
+    family = _family(meta["model"])
+    config = family.config_from_dict(meta["config"])
+    if architecture is not None and config.architecture() != architecture:
+        raise CheckpointError(
+            f"{path} holds a network {config.architecture()}, not the requested {architecture}; "
+            f"{_HINT}"
+        )
+    if meta["model_signature"] != family.model_signature(config):
+        raise CheckpointError(
+            f"{path} was written by a different model definition (signature "
+            f"{meta['model_signature']}, this code {family.model_signature(config)}); {_HINT}"
+        )
+    return state, meta
+
+
+class PolicyModelTrainer(ABC):
+    """Trains a generative policy model on (policy, landing point) pairs, resumably.
+
+    A family sets `family`, builds its networks and optimisers in `_build` and implements
+    `_train_epoch`; everything else (data checks, normalisation, seeding, checkpoints, resume,
+    progress bar) is here.
+
+    Args:
+        policies: (N, 15) training policies.
+        landing: (N, 2) their landing points, m.
+        config: the family's config dataclass (has seed, epochs, batch_size, checkpoint_every).
+        model: the Baxter model (policy limits).
+    """
+
+    family: ClassVar[str]
+
+    def __init__(
+        self, policies: np.ndarray, landing: np.ndarray, config: Any, model: BaxterModel
+    ) -> None:
+        policies, landing = np.asarray(policies, float), np.asarray(landing, float)
+        _check_training_data(policies, landing, model)
+        self.config = config
+        self.checksum = dataset_checksum(policies, landing)
+        low, high = policy_lower_upper(model)
+        margin = 0.05 * (landing.max(axis=0) - landing.min(axis=0))
+        self.normalizer = Normalizer(
+            low, high, landing.min(axis=0) - margin, landing.max(axis=0) + margin
+        )
+        self.area = LandingArea.of(landing)
+        torch.use_deterministic_algorithms(True)
+        torch.manual_seed(config.seed)
+        self.networks, self.optimizers = self._build()
+        self.rng = torch.Generator().manual_seed(config.seed)
+        self.policies = torch.tensor(self.normalizer.policy_to_unit(policies), dtype=torch.float32)
+        self.conditions = torch.tensor(
+            self.normalizer.landing_to_unit(landing), dtype=torch.float32
+        )
+        self.epoch = 0
+        self.updates = 0
+        self.history: list[dict[str, float]] = []
+
+    @abstractmethod
+    def _build(self) -> tuple[dict[str, nn.Module], dict[str, torch.optim.Optimizer]]:
+        """The networks and optimisers, by the names their state is checkpointed under."""
+
+    @abstractmethod
+    def _train_epoch(self, order: torch.Tensor) -> dict[str, float]:
+        """One pass over the data in `order` (a permutation of N); returns mean losses."""
+
+    def batches(self, order: torch.Tensor):
+        """Full batches of indices over `order` (a ragged tail is dropped, as the paper's)."""
+        batch = self.config.batch_size
+        for start in range(0, len(order) - batch + 1, batch):
+            yield order[start : start + batch]
+
+    def train(
+        self,
+        epochs: int | None = None,
+        checkpoint: str | Path | None = None,
+        progress: bool = True,
+    ) -> list[dict[str, float]]:
+        """Train up to `epochs` in total (default: the config's), checkpointing as configured.
+
+        Returns:
+            One record per epoch: 'epoch' and the family's mean losses.
+        """
+        target = self.config.epochs if epochs is None else epochs
+        for network in self.networks.values():
+            network.train()
+        bar = tqdm(
+            range(self.epoch, target),
+            desc=f"{self.family} training",
+            unit="epoch",
+            disable=not progress,
+            mininterval=1.0,
+        )
+        for _ in bar:
+            losses = self._train_epoch(torch.randperm(len(self.policies), generator=self.rng))
+            self.epoch += 1
+            record = {"epoch": self.epoch, **losses}
+            self.history.append(record)
+            bar.set_postfix({k: f"{v:.3f}" for k, v in losses.items()}, refresh=False)
+            if checkpoint is not None and (
+                self.epoch % self.config.checkpoint_every == 0 or self.epoch == target
+            ):
+                self.save(checkpoint)
+        return self.history
+
+    def save(self, path: str | Path) -> Path:
+        """Write a checkpoint atomically: networks, optimisers, RNG, normaliser, provenance."""
+        from gpn_hil.provenance import code_version
+
+        meta = {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "model": self.family,
+            "config": asdict(self.config),
+            "model_signature": _family(self.family).model_signature(self.config),
+            "dataset_sha256": self.checksum,
+            "code_version": code_version(),
+            "epoch": self.epoch,
+            "updates": self.updates,
+            "normalizer": self.normalizer.to_dict(),
+            "area": self.area.to_dict(),
+            "history": self.history,
+        }
+        state: dict[str, Any] = {"meta": json.dumps(meta), "rng": self.rng.get_state()}
+        state.update({name: net.state_dict() for name, net in self.networks.items()})
+        state.update({name: opt.state_dict() for name, opt in self.optimizers.items()})
+        buffer = io.BytesIO()
+        torch.save(state, buffer)
+        path = Path(path)
+        write_atomic(path, lambda handle: handle.write(buffer.getvalue()))
+        return path
+
+    def resume(self, path: str | Path) -> None:
+        """Continue from a checkpoint of this same family, configuration and dataset."""
+        state, meta = load_checkpoint(path)
+        if meta["model"] != self.family:
+            raise CheckpointError(
+                f"{path} holds a {meta['model']} model, not {self.family}; "
+                f"train afresh with gpn-hil train --model {self.family}"
+            )
+        config = _family(self.family).config_from_dict(meta["config"])
+        if config.architecture() != self.config.architecture():
+            raise CheckpointError(
+                f"{path} holds a network {config.architecture()}, not the requested "
+                f"{self.config.architecture()}; {_HINT}"
+            )
+        if meta["dataset_sha256"] != self.checksum:
+            raise CheckpointError(
+                f"{path} was trained on another dataset (sha256 {meta['dataset_sha256'][:12]}…, "
+                f"this one {self.checksum[:12]}…); train afresh with gpn-hil train"
+            )
+
+        # The run may be extended (more epochs) or checkpointed differently; nothing else.
+        def schedule(config: dict) -> dict:
+            return {k: v for k, v in config.items() if k not in ("epochs", "checkpoint_every")}
+
+        if schedule(meta["config"]) != schedule(json.loads(json.dumps(asdict(self.config)))):
+            raise CheckpointError(f"{path} was trained with other settings: {meta['config']}")
+        for name, network in self.networks.items():
+            network.load_state_dict(state[name])
+        for name, optimizer in self.optimizers.items():
+            optimizer.load_state_dict(state[name])
+        self.rng.set_state(state["rng"])
+        self.epoch, self.updates, self.history = meta["epoch"], meta["updates"], meta["history"]
+
+
+@dataclass(frozen=True)
+class Samples:
+    """Policies sampled for M conditions, n each.
+
+    Attributes:
+        policies: (M, n, 15), all inside Baxter's limits.
+        landing: (M, n, 2) the landing point expected for each, m (the GPN's own landing head;
+            the forward model's prediction for families without one).
+        extrapolated: (M,) True where a condition lies outside the training landing area.
+    """
+
+    policies: np.ndarray
+    landing: np.ndarray
+    extrapolated: np.ndarray
+
+    def ranked(self, conditions: np.ndarray) -> np.ndarray:
+        """(M, n) indices ordering each condition's samples by predicted landing error."""
+        error = np.linalg.norm(self.landing - np.atleast_2d(conditions)[:, None, :], axis=-1)
+        return np.argsort(error, axis=1, kind="stable")
+
+
+def checked_conditions(conditions, n: int) -> np.ndarray:
+    """(M, 2) float conditions from (2,) or (M, 2) input.
+
+    Raises:
+        ValueError: wrong shape, non-finite values, or n < 1.
+    """
+    conditions = np.asarray(conditions, dtype=float)
+    if conditions.ndim == 1:
+        conditions = conditions[None]
+    if conditions.ndim != 2 or conditions.shape[1] != 2:
+        raise ValueError(
+            f"conditions must be (2,) or (M, 2) landing points, got {conditions.shape}"
+        )
+    if not np.isfinite(conditions).all():
+        raise ValueError("conditions must be finite landing points (got NaN or inf)")
+    if n < 1:
+        raise ValueError(f"n must be at least 1, got {n}")
+    return conditions
+
+
+class PolicySampler(ABC):
+    """Draws policies for landing points from a trained model of any family.
+
+    Args:
+        state, meta: a checkpoint as `load_checkpoint` returns it.
+    """
+
+    def __init__(self, state: dict, meta: dict) -> None:
+        self.meta = meta
+        self.config = _family(meta["model"]).config_from_dict(meta["config"])
+        self.normalizer = Normalizer.from_dict(meta["normalizer"])
+        self.area = LandingArea.from_dict(meta["area"])
+
+    @abstractmethod
+    def _draw(
+        self, unit_conditions: torch.Tensor, rng: torch.Generator | None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(K, 15) unit policies for (K, 2) unit conditions, and (K, 2) unit landings or None."""
+
+    def is_extrapolation(self, conditions: np.ndarray) -> np.ndarray:
+        """(M,) whether each (M, 2) condition lies outside the training landing area."""
+        return self.area.outside(conditions)
+
+    def sample(self, conditions: np.ndarray, n: int, seed: int | None = None) -> Samples:
+        """n policies for each condition.
+
+        Args:
+            conditions: (2,) or (M, 2) landing points, m.
+            n: samples per condition.
+            seed: seeds the noise; None draws fresh noise.
+
+        Raises:
+            ValueError: wrong shape or non-finite conditions, or n < 1.
+        """
+        conditions = checked_conditions(conditions, n)
+        m = len(conditions)
+        rng = torch.Generator().manual_seed(seed) if seed is not None else None
+        unit = torch.tensor(
+            np.repeat(self.normalizer.landing_to_unit(conditions), n, axis=0), dtype=torch.float32
+        )
+        with torch.no_grad():
+            unit_policy, unit_landing = self._draw(unit, rng)
+        policies = self.normalizer.policy_from_unit(unit_policy.astype(float))
+        if unit_landing is None:
+            landing = self._forward_model.predict(policies, validate=False).landing
+        else:
+            landing = self.normalizer.landing_from_unit(unit_landing.astype(float))
+        return Samples(
+            policies.reshape(m, n, 15), landing.reshape(m, n, 2), self.is_extrapolation(conditions)
+        )
+
+    @property
+    def _forward_model(self):
+        from gpn_hil.throw.forward_model import ForwardModel
+
+        if not hasattr(self, "_forward"):
+            self._forward = ForwardModel(BaxterModel())
+        return self._forward
+
+
+def load_sampler(path: str | Path) -> PolicySampler:
+    """The sampler for whichever family the checkpoint at `path` holds.
+
+    Raises:
+        CheckpointError: see `load_checkpoint`.
+    """
+    state, meta = load_checkpoint(path)
+    return _family(meta["model"]).Sampler(state, meta)

@@ -1,0 +1,97 @@
+"""Batched forward kinematics and point velocity of Baxter's right arm, in numpy.
+
+For N joint configurations at once: the pose of the `right_gripper` frame and the linear velocity
+of any point rigidly attached to it (the ball centre), v = J(q) θ̇ with the geometric Jacobian
+column of revolute joint i being a_i × (p − o_i).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gpn_hil.robot.baxter import BaxterModel
+
+
+def _axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotations by `angles` (N,) about the unit `axis` (3,), as (N, 3, 3)."""
+    x, y, z = axis
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    c, s = np.cos(angles)[:, None, None], np.sin(angles)[:, None, None]
+    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+
+
+class ArmKinematics:
+    """Forward kinematics of the chain base → right_gripper, vectorised over configurations.
+
+    Args:
+        model: the Baxter model (chain, base placement).
+    """
+
+    def __init__(self, model: BaxterModel) -> None:
+        self.model = model
+        base = model.base_transform()
+        # Fold every run of fixed joints into the transform that precedes the next moving joint.
+        self._steps: list[tuple[np.ndarray, np.ndarray | None]] = []
+        pending = base
+        for joint in model.chain:
+            pending = pending @ joint.origin
+            if joint.kind != "fixed":
+                if joint.kind not in ("revolute", "continuous"):
+                    raise ValueError(f"{joint.name}: only revolute arm joints are supported")
+                self._steps.append((pending, joint.axis))
+                pending = np.eye(4)
+        self._tool_offset = pending  # last moving joint → right_gripper
+
+    def forward(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """Poses along the chain for configurations `q`.
+
+        Args:
+            q: (N, 7) joint angles, rad.
+
+        Returns:
+            dict with
+              'tool_position' (N, 3) and 'tool_rotation' (N, 3, 3): the right_gripper frame;
+              'joint_origins' (N, 7, 3) and 'joint_axes' (N, 7, 3): each arm joint in world.
+        """
+        q = np.atleast_2d(np.asarray(q, float))
+        n = q.shape[0]
+        R = np.broadcast_to(np.eye(3), (n, 3, 3))
+        p = np.zeros((n, 3))
+        origins = np.empty((n, 7, 3))
+        axes = np.empty((n, 7, 3))
+        for i, (fixed, axis) in enumerate(self._steps):
+            p = p + R @ fixed[:3, 3]
+            R = R @ fixed[:3, :3]
+            origins[:, i] = p
+            axes[:, i] = R @ axis
+            R = R @ _axis_rotations(axis, q[:, i])
+        p = p + R @ self._tool_offset[:3, 3]
+        R = R @ self._tool_offset[:3, :3]
+        return {
+            "tool_position": p,
+            "tool_rotation": R,
+            "joint_origins": origins,
+            "joint_axes": axes,
+        }
+
+    def point_state(
+        self, q: np.ndarray, qd: np.ndarray, offset_in_tool: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """World position and linear velocity of a point fixed in the right_gripper frame.
+
+        Args:
+            q: (N, 7) joint angles, rad.
+            qd: (N, 7) joint velocities, rad/s.
+            offset_in_tool: (3,) point in the right_gripper frame, m.
+
+        Returns:
+            positions (N, 3) m and velocities (N, 3) m/s.
+        """
+        frames = self.forward(q)
+        point = frames["tool_position"] + frames["tool_rotation"] @ np.asarray(
+            offset_in_tool, float
+        )
+        lever = point[:, None, :] - frames["joint_origins"]  # (N, 7, 3)
+        columns = np.cross(frames["joint_axes"], lever)  # (N, 7, 3) Jacobian columns
+        velocity = np.einsum("nij,ni->nj", columns, np.atleast_2d(np.asarray(qd, float)))
+        return point, velocity

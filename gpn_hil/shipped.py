@@ -1,0 +1,18 @@
+"""Paths of the data and models the package ships (`gpn_hil/data/`), found with importlib.resources.
+
+Each file was produced by the project's own command; the command, seed and checksum are recorded
+in the `.json` beside it (`repertoire.json`, `gpn.json`, `flow.json`).
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+DATA_DIR = Path(str(resources.files("gpn_hil") / "data"))
+REPERTOIRE = DATA_DIR / "repertoire.npz"
+"""The QD repertoire (`gpn-hil collect`, seed 0): policies, landings, behaviour descriptors."""
+GPN = DATA_DIR / "gpn.pt"
+"""The paper-schedule GPN checkpoint (`gpn-hil train --model gpn`, seed 0)."""
+FLOW = DATA_DIR / "flow.pt"
+"""The conditional flow-matching checkpoint (`gpn-hil train --model flow`, seed 0)."""

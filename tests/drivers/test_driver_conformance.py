@@ -1,0 +1,27 @@
+"""The driver conformance suite against the emulator's driver process, over loopback zenoh."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gpn_hil import shipped
+from gpn_hil.hil.stack import free_port, running
+from gpn_hil.interface.bus import open_session
+from gpn_hil.interface.conformance import check_driver
+from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
+
+
+def test_emulator_driver_conforms(model) -> None:
+    with np.load(shipped.REPERTOIRE) as data:
+        throw = ThrowRetimer(model).retime(data["policies"][5])
+    assert isinstance(throw, RetimedThrow)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with (
+        running("gpn_hil.drivers.daemon", "--listen", endpoint) as driver,
+        open_session(connect=[endpoint]) as session,
+    ):
+        passed = check_driver(session, (throw.trajectory, throw.release_time), model)
+    assert len(passed) == 17, passed
+    assert any("watchdog" in line for line in passed)
+    # Every refusal was logged by the driver with its reason, and the driver went on.
+    assert sum("refused" in line for line in driver.log) >= 10

@@ -1,0 +1,190 @@
+"""The whole stack as real processes on loopback zenoh: router, arm driver (emulator), tracker,
+planner. A retry-until-hit round trip around a wall, bad requests, and a driver killed
+mid-throw."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from gpn_hil.cli.demo import WALL
+from gpn_hil.hil.operator import Operator
+from gpn_hil.hil.stack import DaemonError, free_port, local_stack, running, wait_for
+from gpn_hil.interface import messages
+from gpn_hil.interface.bus import open_session
+from gpn_hil.motion.obstacles import ObstacleMap
+from gpn_hil.planning.planner import BLOCKED, DRIVER_LOST, HIT
+
+BEHIND_THE_WALL = (1.2, -1.0)
+
+
+@pytest.fixture(scope="module")
+def stack():
+    with local_stack(fast=True) as endpoint, open_session(connect=[endpoint]) as session:
+        operator = Operator(session)
+        time.sleep(1.0)
+        operator.place_obstacles(ObstacleMap((WALL,)))
+        time.sleep(0.3)
+        yield session, operator, endpoint
+        operator.close()
+
+
+def test_retry_until_hit_around_an_unknown_wall(stack) -> None:
+    _, operator, _ = stack
+    seen = []
+    result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=0, on_attempt=seen.append)
+    assert result["status"] == "hit", (result, attempts)
+    outcomes = [a["outcome"] for a in attempts]
+    assert BLOCKED in outcomes[:-1] and outcomes[-1] == HIT, outcomes
+    assert seen == attempts  # reported as they happened, in order
+    policies = {tuple(a["policy"]) for a in attempts}
+    assert len(policies) == len(attempts)  # never the same candidate twice
+    final = attempts[-1]
+    assert final["error_m"] <= 0.1
+    assert np.linalg.norm(np.subtract(final["observed"], BEHIND_THE_WALL)) == pytest.approx(
+        final["error_m"]
+    )
+
+
+def test_a_known_wall_is_avoided_before_throwing(stack) -> None:
+    _, operator, _ = stack
+    result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, ObstacleMap((WALL,)), seed=0)
+    assert result["status"] == "hit"
+    assert BLOCKED not in [a["outcome"] for a in attempts]
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"{not json", "not JSON"),
+        (json.dumps({"version": 7, "target": [1, 1]}).encode(), "unsupported request version"),
+        (json.dumps({"version": 1, "target": [1, "x"]}).encode(), "bad or missing field"),
+        (json.dumps({"version": 1, "target": [float("nan"), 0]}).encode(), "two finite"),
+        (json.dumps({"version": 1, "target": [1, -1], "tolerance": -1}).encode(), "tolerance"),
+        (json.dumps({"version": 1, "target": [9.0, 9.0]}).encode(), "outside the area"),
+    ],
+)
+def test_bad_requests_get_an_error_result(stack, payload: bytes, reason: str) -> None:
+    session, _, _ = stack
+    results = []
+    subscriber = session.declare_subscriber(
+        messages.RESULTS_KEY, lambda s: results.append(json.loads(s.payload.to_bytes()))
+    )
+    time.sleep(0.2)
+    session.put(messages.REQUESTS_KEY, payload)
+    assert wait_for(lambda: results, 10)
+    subscriber.undeclare()
+    assert results[0]["status"] == "error" and reason in results[0]["reason"], results
+
+
+def test_killing_the_driver_mid_throw_is_reported_and_a_restart_recovers() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    connect = ["--connect", endpoint]
+    with (
+        running("gpn_hil.interface.router", "--listen", endpoint),
+        running("tracking.daemon", *connect),
+        running("gpn_hil.hil.planner_daemon", *connect),
+        open_session(connect=[endpoint]) as session,
+    ):
+        operator = Operator(session)
+        statuses = []
+        session.declare_subscriber(
+            messages.DRIVER_STATUS_KEY,
+            lambda s: statuses.append(
+                messages.decode(s.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus").state
+            ),
+        )
+        with (
+            pytest.raises(DaemonError, match="exited -9"),  # killed, on purpose
+            running("gpn_hil.drivers.daemon", *connect) as driver,  # real time: 2-3 s a throw
+        ):
+            time.sleep(1.0)
+            done = {}
+
+            def throw() -> None:
+                done["result"] = operator.throw((1.5, 0.0), 0.1, 3, seed=1, timeout_s=60)
+
+            worker = threading.Thread(target=throw)
+            worker.start()
+            assert wait_for(lambda: "executing" in statuses, 20)
+            driver.kill()
+            worker.join(timeout=30)
+        result, attempts = done["result"]
+        assert result["status"] == "miss" and attempts[-1]["outcome"] == DRIVER_LOST, attempts
+        with running("gpn_hil.drivers.daemon", *connect, "--fast"):
+            time.sleep(1.0)
+            result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=1, timeout_s=60)
+        assert result["status"] == "hit"
+        operator.close()
+
+
+def test_throw_command_prints_attempts_and_writes_a_png(stack, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    _, _, endpoint = stack
+    out = tmp_path / "throw.png"
+    command = [sys.executable, "-m", "gpn_hil.cli", "throw", "--target", "1.5", "0.0"]
+    result = subprocess.run(
+        [*command, "--out", str(out), "--connect", endpoint],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "attempt  1:" in result.stdout and "HIT on attempt" in result.stdout
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_up_brings_the_stack_up_and_shuts_it_down_on_ctrl_c() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with running("gpn_hil.cli", "up", "--endpoint", endpoint, "--fast", ready="stack up") as up:
+        with open_session(connect=[endpoint]) as session:
+            operator = Operator(session)
+            time.sleep(1.0)
+            result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=2, timeout_s=60)
+            operator.close()
+        assert result["status"] == "hit"
+    assert up.returncode == 0 and "stack stopped" in up.log[-1]
+
+
+def test_a_session_is_recorded_to_mcap_and_replayed(stack, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    from mcap.reader import make_reader
+
+    _, operator, endpoint = stack
+    path = tmp_path / "session.mcap"
+    cli = [sys.executable, "-m", "gpn_hil.cli"]
+    record = subprocess.Popen(
+        [*cli, "record", "--out", str(path), "--duration", "6", "--connect", endpoint],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(1.5)
+    result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=3)
+    assert result["status"] == "hit"
+    out, _ = record.communicate(timeout=30)
+    assert record.returncode == 0 and "wrote" in out
+    with open(path, "rb") as handle:
+        topics = {channel.topic for _, channel, _ in make_reader(handle).iter_messages()}
+    for topic in (
+        "/robot/right_arm/throw",
+        "/robot/joint_states",
+        "/tracking/frames",
+        "/tracking/landing",
+        "/planner/results",
+    ):
+        assert topic in topics, topics
+    replayed = subprocess.run(
+        [*cli, "replay", str(path), "--speed", "50", "--connect", endpoint],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert replayed.returncode == 0 and "replayed" in replayed.stdout

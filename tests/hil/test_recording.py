@@ -1,0 +1,64 @@
+"""MCAP recording and replay of a live session, read back with the standard ROS 2 decoder."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from gpn_hil.hil.recording import Recorder, replay
+from gpn_hil.hil.stack import free_port, wait_for
+from gpn_hil.interface import messages
+from gpn_hil.interface.arm import joint_state_msg
+from gpn_hil.interface.bus import open_session
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
+
+
+def test_record_then_decode_with_mcap_ros2_then_replay(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    path = tmp_path / "session.mcap"
+    state = messages.encode(joint_state_msg(12.5, RIGHT_ARM_JOINTS, np.arange(7) / 10, np.zeros(7)))
+    attempt = json.dumps({"version": 1, "number": 1, "outcome": "hit"}).encode()
+    with open_session(listen=[endpoint]) as hub, open_session(connect=[endpoint]) as publisher:
+        recorder = Recorder(hub, path)
+        time.sleep(0.5)
+        for _ in range(3):
+            publisher.put(messages.JOINT_STATES_KEY, state)
+        publisher.put(messages.ATTEMPTS_KEY, attempt)
+        publisher.put("not/a/contract/key", b"ignored")
+        assert wait_for(lambda: sum(recorder.counts.values()) == 4, 5)
+        recorder.close()
+    assert not list(tmp_path.glob(".*partial"))
+    with open(path, "rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        decoded = [
+            (channel.topic, message)
+            for schema, channel, _, message in reader.iter_decoded_messages(
+                topics=["/robot/joint_states"]
+            )
+        ]
+    assert len(decoded) == 3
+    topic, first = decoded[0]
+    assert topic == "/robot/joint_states" and list(first.name) == list(RIGHT_ARM_JOINTS)
+    np.testing.assert_allclose(first.position, np.arange(7) / 10)
+    with open(path, "rb") as handle:
+        json_messages = [
+            json.loads(m.data)
+            for _, c, m in make_reader(handle).iter_messages()
+            if c.message_encoding == "json"
+        ]
+    assert json_messages == [json.loads(attempt)]
+
+    received = []
+    with open_session(listen=[endpoint]) as listener, open_session(connect=[endpoint]) as player:
+        listener.declare_subscriber(
+            messages.JOINT_STATES_KEY, lambda s: received.append(s.payload.to_bytes())
+        )
+        time.sleep(0.5)
+        assert replay(player, path, speed=10.0) == 4
+        assert wait_for(lambda: len(received) == 3, 5)
+    assert received == [state] * 3

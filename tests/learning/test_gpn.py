@@ -1,0 +1,196 @@
+"""Generative policy models (the GPN and flow matching): real training on small data,
+determinism, resumable checkpoints and sampling, each through the one shared interface."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gpn_hil import shipped as shipped_data
+from gpn_hil.learning.generative.base import CheckpointError, PolicyModelTrainer, load_sampler
+from gpn_hil.learning.generative.flow import FlowConfig, FlowSampler, FlowTrainer
+from gpn_hil.learning.generative.gpn import GPNConfig, GPNSampler, GPNTrainer
+from gpn_hil.throw.policy import validate_policies
+
+SMALL_GPN = GPNConfig(
+    noise_dim=16,
+    hidden=(32, 32, 32),
+    batch_size=50,
+    epochs=4,
+    generator_steps=5,
+    checkpoint_every=2,
+)
+SMALL_FLOW = FlowConfig(hidden=(32, 32, 32), batch_size=50, epochs=4, sample_steps=4)
+FAMILIES = {
+    "gpn": (GPNTrainer, SMALL_GPN, GPNSampler),
+    "flow": (FlowTrainer, SMALL_FLOW, FlowSampler),
+}
+
+
+@pytest.fixture(scope="module")
+def data() -> tuple[np.ndarray, np.ndarray]:
+    with np.load(shipped_data.REPERTOIRE) as shipped:
+        return shipped["policies"][:600], shipped["landing"][:600]
+
+
+@pytest.fixture(params=sorted(FAMILIES))
+def family(request) -> tuple[type[PolicyModelTrainer], object, type]:
+    return FAMILIES[request.param]
+
+
+def _weights(trainer: PolicyModelTrainer) -> list[torch.Tensor]:
+    return [p.detach().clone() for net in trainer.networks.values() for p in net.parameters()]
+
+
+def test_training_is_seeded_and_deterministic(data, model, family) -> None:
+    trainer_type, config, _ = family
+    runs = []
+    for _ in range(2):
+        trainer = trainer_type(*data, config, model)
+        history = trainer.train(progress=False)
+        runs.append((_weights(trainer), history))
+    for a, b in zip(runs[0][0], runs[1][0], strict=True):
+        assert torch.equal(a, b)
+    assert runs[0][1] == runs[1][1] and len(runs[0][1]) == config.epochs
+    losses = [v for record in runs[0][1] for k, v in record.items() if k != "epoch"]
+    assert np.isfinite(losses).all()
+
+
+def test_resumed_training_equals_uninterrupted(data, model, family, tmp_path: Path) -> None:
+    trainer_type, config, _ = family
+    straight = trainer_type(*data, config, model)
+    straight.train(progress=False)
+    first = trainer_type(*data, config, model)
+    first.train(epochs=2, checkpoint=tmp_path / "model.pt", progress=False)
+    second = trainer_type(*data, config, model)
+    second.resume(tmp_path / "model.pt")
+    assert second.epoch == 2
+    second.train(progress=False)
+    for a, b in zip(_weights(straight), _weights(second), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_gpn_learns_the_landing_reconstruction(data, model) -> None:
+    config = GPNConfig(
+        noise_dim=16, hidden=(64, 64, 64), batch_size=50, epochs=30, generator_steps=5
+    )
+    history = GPNTrainer(*data, config, model).train(progress=False)
+    assert history[-1]["landing_error_m"] < 0.5 * history[0]["landing_error_m"]
+
+
+def test_flow_learns_the_velocity_field(data, model) -> None:
+    config = FlowConfig(hidden=(64, 64, 64), batch_size=50, epochs=30)
+    history = FlowTrainer(*data, config, model).train(progress=False)
+    # Noise → data has variance 1 + var(data) per coordinate; a field that ignores its inputs
+    # cannot go below var(x₁ − x₀) ≈ 1.3 × less than at the start. Learning must beat that.
+    assert history[-1]["flow_loss"] < 0.7 * history[0]["flow_loss"]
+
+
+def test_samples_are_inside_limits_and_flag_extrapolation(
+    data, model, family, tmp_path: Path
+) -> None:
+    trainer_type, config, sampler_type = family
+    trainer = trainer_type(*data, config, model)
+    trainer.train(progress=False)
+    sampler = load_sampler(trainer.save(tmp_path / "model.pt"))
+    assert isinstance(sampler, sampler_type)
+    inside, outside = data[1][0], np.array([8.0, 8.0])
+    samples = sampler.sample(np.stack([inside, outside]), 200, seed=1)
+    assert samples.policies.shape == (2, 200, 15) and samples.landing.shape == (2, 200, 2)
+    validate_policies(samples.policies.reshape(-1, 15), model)
+    assert samples.extrapolated.tolist() == [False, True]
+    order = samples.ranked(np.stack([inside, outside]))
+    errors = np.linalg.norm(samples.landing[0, order[0]] - inside, axis=1)
+    assert (np.diff(errors) >= 0).all()
+    again = sampler.sample(np.stack([inside, outside]), 200, seed=1)
+    np.testing.assert_array_equal(again.policies, samples.policies)
+    assert not np.array_equal(sampler.sample(inside, 200, seed=2).policies[0], again.policies[0])
+
+
+def test_flow_landing_is_the_forward_models_prediction(data, model, forward, tmp_path) -> None:
+    sampler = load_sampler(FlowTrainer(*data, SMALL_FLOW, model).save(tmp_path / "flow.pt"))
+    samples = sampler.sample(data[1][:3], 20, seed=0)
+    expected = forward.predict(samples.policies.reshape(-1, 15)).landing
+    np.testing.assert_allclose(samples.landing.reshape(-1, 2), expected)
+
+
+@pytest.mark.parametrize("bad", [np.array([np.nan, 0.0]), np.zeros(3), np.zeros((2, 2, 2))])
+def test_bad_conditions_are_refused(data, model, family, tmp_path: Path, bad) -> None:
+    trainer_type, config, _ = family
+    sampler = load_sampler(trainer_type(*data, config, model).save(tmp_path / "model.pt"))
+    with pytest.raises(ValueError, match="conditions"):
+        sampler.sample(bad, 4)
+
+
+def test_bad_checkpoints_name_the_file_and_the_command(data, model, tmp_path: Path) -> None:
+    with pytest.raises(CheckpointError, match=r"does not exist; make one with: gpn-hil train"):
+        load_sampler(tmp_path / "missing.pt")
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match=r"corrupt\.pt is not a readable GPN checkpoint"):
+        load_sampler(corrupt)
+    path = GPNTrainer(*data, SMALL_GPN, model).save(tmp_path / "small.pt")
+    bigger = GPNConfig(noise_dim=16, hidden=(64, 64, 64), batch_size=50, epochs=4)
+    with pytest.raises(CheckpointError, match="holds a network"):
+        GPNTrainer(*data, bigger, model).resume(path)
+    other = GPNTrainer(data[0][:300], data[1][:300], SMALL_GPN, model)
+    with pytest.raises(CheckpointError, match="another dataset"):
+        other.resume(path)
+    with pytest.raises(CheckpointError, match="holds a gpn model, not flow"):
+        FlowTrainer(*data, SMALL_FLOW, model).resume(path)
+
+
+def test_checkpoint_from_another_model_definition_is_refused(data, model, tmp_path: Path) -> None:
+    path = GPNTrainer(*data, SMALL_GPN, model).save(tmp_path / "gpn.pt")
+    state = torch.load(path, weights_only=True)
+    meta = json.loads(state["meta"])
+    meta["model_signature"] = "0123456789abcdef"
+    state["meta"] = json.dumps(meta)
+    torch.save(state, path)
+    with pytest.raises(CheckpointError, match="different model definition"):
+        load_sampler(path)
+    meta["model"] = "diffusion"
+    state["meta"] = json.dumps(meta)
+    torch.save(state, path)
+    with pytest.raises(CheckpointError, match="unknown model family 'diffusion'"):
+        load_sampler(path)
+
+
+@pytest.mark.parametrize("model_family", ["gpn", "flow"])
+def test_train_command_resumes(tmp_path: Path, model_family: str) -> None:
+    import subprocess
+    import sys
+
+    out = tmp_path / "model.pt"
+    command = [
+        sys.executable,
+        "-m",
+        "gpn_hil.cli",
+        "train",
+        "--model",
+        model_family,
+        "--out",
+        str(out),
+        "--batch-size",
+        "500",
+    ]
+    first = subprocess.run([*command, "--epochs", "1"], capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr
+    second = subprocess.run(
+        [*command, "--epochs", "2"], capture_output=True, text=True, timeout=300
+    )
+    assert second.returncode == 0, second.stderr
+    assert "resuming" in second.stdout and "at epoch 1" in second.stdout
+    assert load_sampler(out).meta["epoch"] == 2
+    assert load_sampler(out).meta["model"] == model_family
+    record = json.loads(out.with_suffix(".json").read_text())
+    assert record["epochs"] == 2 and record["seed"] == 0 and record["model"] == model_family
+    assert record["created_by"].startswith("gpn-hil train --model")
+    clash = subprocess.run(
+        [*command, "--epochs", "3", "--seed", "7"], capture_output=True, text=True, timeout=300
+    )
+    assert clash.returncode == 2 and "other settings" in clash.stderr

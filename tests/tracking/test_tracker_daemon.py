@@ -1,0 +1,145 @@
+"""The tracker daemon as a real subprocess on loopback zenoh, fed by real emulator throws."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from gpn_hil import shipped
+from gpn_hil.hil.stack import free_port, running, wait_for
+from gpn_hil.interface import messages
+from gpn_hil.interface.bus import open_session
+from gpn_hil.interface.landing import LANDED, NOT_OBSERVED, landing_from_msg
+from gpn_hil.learning.collect import clean_throws
+from gpn_hil.robot.kinematics import ArmKinematics
+from tracking.ground_truth import GroundTruth
+from tracking.mocap import EmulatedMocap
+from tracking.wire import ground_truth_to_msgs
+
+TRACKER = "tracking.daemon"
+
+
+@pytest.fixture(scope="module")
+def floor_throws(emulator) -> list:
+    with np.load(shipped.REPERTOIRE) as data:
+        return [result for _, result in clean_throws(emulator, data["policies"], 2, seed=11)]
+
+
+class Listener:
+    """Collects landing events and status messages from the bus."""
+
+    def __init__(self, session) -> None:
+        self.events, self.status = [], []
+        self._subscribers = [
+            session.declare_subscriber(messages.LANDING_KEY, self._on_landing),
+            session.declare_subscriber(messages.TRACKER_STATUS_KEY, self._on_status),
+        ]
+
+    def _on_landing(self, sample) -> None:
+        msg = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/LandingEvent")
+        self.events.append(landing_from_msg(msg))
+
+    def _on_status(self, sample) -> None:
+        self.status.append(json.loads(sample.payload.to_bytes()))
+
+    def final(self, throw_id: int):
+        finals = [e for e in self.events if e.final and e.throw_id == throw_id]
+        return finals[0] if finals else None
+
+
+def _publish(session, truth: GroundTruth) -> None:
+    publisher = session.declare_publisher(messages.GROUND_TRUTH_KEY)
+    for msg in ground_truth_to_msgs(truth, batch_s=0.05):
+        publisher.put(messages.encode(msg))
+        time.sleep(0.002)
+
+
+def test_landing_over_zenoh_survives_bad_input(model, floor_throws) -> None:
+    from tracking.natnet import NatNetClient
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    natnet_port = free_port()
+    kinematics = ArmKinematics(model)
+    with (
+        running(
+            TRACKER, "--listen", endpoint, "--serve-natnet", "--natnet-port", str(natnet_port)
+        ) as daemon,
+        open_session(connect=[endpoint]) as session,
+        NatNetClient("127.0.0.1", natnet_port) as natnet,
+    ):
+        listener = Listener(session)
+        time.sleep(0.5)  # let the subscriptions reach the daemon
+        bad = session.declare_publisher(messages.GROUND_TRUTH_KEY)
+        bad.put(b"not cdr at all")
+        wrong_length = ground_truth_to_msgs(GroundTruth.from_throw(floor_throws[0], kinematics))[0]
+        wrong_length.ball_positions = wrong_length.ball_positions[:-1]
+        bad.put(messages.encode(wrong_length))
+        with_nan = ground_truth_to_msgs(GroundTruth.from_throw(floor_throws[0], kinematics))[0]
+        with_nan.arm_positions[3] = np.nan
+        bad.put(messages.encode(with_nan))
+        session.put(messages.OBSTACLES_KEY, b'{"format": "nonsense"}')
+        clock = 0.0
+        for throw_id, result in enumerate(floor_throws, start=1):
+            truth = GroundTruth.from_throw(result, kinematics, throw_id=throw_id, start_time=clock)
+            clock = truth.times[-1] + 1.0
+            _publish(session, truth)
+            assert wait_for(lambda t=throw_id: listener.final(t) is not None), "\n".join(daemon.log)
+            event = listener.final(throw_id)
+            assert event.outcome == LANDED
+            assert np.linalg.norm(event.point - result.landing_point) < 0.01
+            assert event.time == pytest.approx(truth.times[0] + result.landing_time, abs=0.01)
+        assert any(not e.final for e in listener.events)  # forecasts in flight
+        # A throw the cameras lose right after release: "not observed", after the timeout.
+        lost = GroundTruth.from_throw(floor_throws[0], kinematics, throw_id=9, start_time=clock)
+        seen = lost.times <= lost.times[0] + floor_throws[0].ball_times[0] + 0.03
+        _publish(
+            session,
+            GroundTruth(*(a[seen] for a in (lost.times, lost.ball, lost.arm, lost.phase)), 9),
+        )
+        assert wait_for(lambda: listener.final(9) is not None, timeout=10)
+        assert listener.final(9).outcome == NOT_OBSERVED
+        assert wait_for(
+            lambda: listener.status and listener.status[-1]["dropped"].get("bad ground truth") == 3
+        )
+        assert listener.status[-1]["dropped"]["bad obstacle map"] == 1
+        # The emulated frames were also streamed as NatNet.
+        frames = [natnet.receive() for _ in range(20)]
+        assert any(f is not None and f.ball() is not None for f in frames)
+
+
+def test_natnet_source_republishes_a_motive_stream(model, floor_throws) -> None:
+    from tracking.natnet import NatNetServer
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    result = floor_throws[0]
+    with EmulatedMocap(model) as mocap:
+        frames = mocap.capture(GroundTruth.from_throw(result, ArmKinematics(model)))
+    with (
+        NatNetServer(address="127.0.0.1", command_port=0, data_port=0) as motive,
+        running(
+            TRACKER,
+            "--source",
+            "natnet",
+            "--natnet-port",
+            str(motive.command_port),
+            "--listen",
+            endpoint,
+        ),
+        open_session(connect=[endpoint]) as session,
+    ):
+        listener = Listener(session)
+        received = []
+        session.declare_subscriber(messages.FRAMES_KEY, lambda s: received.append(s))
+        time.sleep(0.5)
+        assert wait_for(lambda: motive.clients)
+        for frame in frames:
+            motive.send(frame)
+            time.sleep(0.0005)
+        assert wait_for(lambda: listener.final(0) is not None), listener.events
+        event = listener.final(0)
+        assert event.outcome == LANDED
+        assert np.linalg.norm(event.point - result.landing_point) < 0.01
+        assert len(received) > 0.9 * len(frames)
