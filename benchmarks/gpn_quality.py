@@ -34,7 +34,7 @@ from gpn_hil import shipped
 from gpn_hil.experiments import metrics
 from gpn_hil.experiments.context import target_grid
 from gpn_hil.learning.collect import execute_episode, start_emulator_worker
-from gpn_hil.learning.generative.base import load_sampler
+from gpn_hil.learning.generative import load_sampler
 from gpn_hil.learning.qd_search import SearchConfig, throw_measures
 from gpn_hil.motion.collision import CollisionChecker
 from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer

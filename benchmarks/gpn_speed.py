@@ -17,12 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from gpn_hil import shipped
-from gpn_hil.learning.generative.base import load_sampler
-from gpn_hil.learning.generative.flow import FlowConfig, FlowTrainer
-from gpn_hil.learning.generative.gpn import GPNConfig, GPNTrainer
+from gpn_hil.learning.generative import FAMILIES, family, load_sampler
 from gpn_hil.robot.baxter import BaxterModel
-
-FAMILIES = {"gpn": (GPNTrainer, GPNConfig()), "flow": (FlowTrainer, FlowConfig())}
 
 
 def median_ms(function, repeats: int = 50) -> float:
@@ -44,8 +40,9 @@ def main() -> None:
         policies, landing = data["policies"], data["landing"]
     condition = np.median(landing, axis=0)
     for name in args.model:
-        trainer_type, config = FAMILIES[name]
-        trainer = trainer_type(policies, landing, config, BaxterModel())
+        chosen = family(name)
+        config = chosen.config()
+        trainer = chosen.trainer(policies, landing, config, BaxterModel())
         start = time.perf_counter()
         trainer.train(epochs=args.epochs, progress=False)
         per_epoch = (time.perf_counter() - start) / args.epochs

@@ -24,9 +24,10 @@ import numpy as np
 from tqdm import tqdm
 
 from gpn_hil import shipped
-from gpn_hil.learning.generative.base import load_sampler
+from gpn_hil.interface.requests import AttemptOutcome
+from gpn_hil.learning.generative import load_sampler
 from gpn_hil.motion.obstacles import wall_between
-from gpn_hil.planning.planner import BLOCKED, MISS, ROBOT_COLLISION, CandidatePlanner, RetryLoop
+from gpn_hil.planning.planner import CandidatePlanner, RetryLoop
 from gpn_hil.robot.baxter import BaxterModel
 from robot_emulator.world import BaxterEmulator
 
@@ -55,10 +56,10 @@ def main() -> None:
         def execute(number, plan):
             result = emulator.execute(plan.throw.trajectory, plan.throw.release_time)
             if any(c.kind in ("robot-self", "robot-obstacle") for c in result.contacts):
-                return number, ROBOT_COLLISION, None, "contact"
+                return number, AttemptOutcome.ROBOT_COLLISION, None, "contact"
             if result.landed_on.startswith("obstacle/"):
-                return number, BLOCKED, result.landing_point, "wall"
-            return number, MISS, result.landing_point, ""
+                return number, AttemptOutcome.BALL_BLOCKED, result.landing_point, "wall"
+            return number, AttemptOutcome.MISS, result.landing_point, ""
 
         jobs = [
             (t, w, tol, adapt)

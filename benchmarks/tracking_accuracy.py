@@ -45,7 +45,7 @@ def _start() -> None:
 
 
 def _track(job: tuple[int, np.ndarray]) -> dict | None:
-    from gpn_hil.interface.landing import LANDED
+    from gpn_hil.interface.landing import LandingOutcome
     from gpn_hil.motion.retiming import RetimedThrow
     from tracking.ground_truth import GroundTruth
     from tracking.mocap import EmulatedMocap, MocapSettings
@@ -71,7 +71,7 @@ def _track(job: tuple[int, np.ndarray]) -> dict | None:
             if events:
                 final, delivered = events[0], frame.delivery_time
                 break
-        if final is None or final.outcome != LANDED:
+        if final is None or final.outcome != LandingOutcome.LANDED:
             row[name] = {"outcome": None if final is None else final.outcome}
             continue
         row[name] = {

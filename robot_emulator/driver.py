@@ -17,11 +17,13 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from gpn_hil.interface import messages
-from gpn_hil.interface.arm import COLLISION, COMPLETED, STOPPED, ArmDriver, ExecutionReport, Monitor
+from gpn_hil.interface.arm import ArmDriver, ExecutionOutcome, ExecutionReport, Monitor
 from gpn_hil.motion.trajectory import JointTrajectory
 from gpn_hil.robot.baxter import BaxterModel
 from robot_emulator.world import BaxterEmulator, EmulatorConfig
@@ -31,13 +33,32 @@ _SAMPLE_S = 0.001  # the physics step
 _REST_S = 0.3  # how long the ball is shown at rest after the throw
 
 
+@dataclass(frozen=True)
+class EmulatorDriverConfig:
+    """Settings of the emulator backend (`gpn-hil-driver --config FILE`; `--fast` sets realtime
+    false).
+
+    Attributes:
+        realtime: pace the simulation to the wall clock (False: as fast as it runs).
+        ground_truth: publish the ball's true position on emulator/ground_truth for the tracker.
+    """
+
+    realtime: bool = True
+    ground_truth: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("realtime", "ground_truth"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+
+
 class EmulatorDriver(ArmDriver):
     """Baxter's right arm in the pybullet emulator.
 
     Args:
         model: the Baxter model.
-        realtime: pace the simulation to the wall clock (False: as fast as it runs).
-        publish_ground_truth: called with each encoded BallGroundTruth batch (None: not sent).
+        session: the zenoh session the ground truth goes out on (None: not sent).
+        config: the backend's settings.
     """
 
     backend = "emulator"
@@ -45,12 +66,15 @@ class EmulatorDriver(ArmDriver):
     def __init__(
         self,
         model: BaxterModel,
-        realtime: bool = True,
-        publish_ground_truth: Callable[[bytes], None] | None = None,
+        session: Any = None,
+        config: EmulatorDriverConfig | None = None,
     ) -> None:
         super().__init__(model)
-        self.realtime = realtime
-        self.publish_ground_truth = publish_ground_truth
+        self.config = config or EmulatorDriverConfig()
+        self.realtime = self.config.realtime
+        self.publish_ground_truth: Callable[[bytes], None] | None = None
+        if session is not None and self.config.ground_truth:
+            self.publish_ground_truth = session.declare_publisher(messages.GROUND_TRUTH_KEY).put
         self.emulator: BaxterEmulator | None = None
         self._lock = threading.Lock()
         self._state = (time.time(), model.start_pose.copy(), np.zeros(7))
@@ -60,6 +84,11 @@ class EmulatorDriver(ArmDriver):
 
     def connect(self) -> None:
         self.emulator = BaxterEmulator(EmulatorConfig(realtime=self.realtime), self.model)
+
+    def _connected(self) -> BaxterEmulator:
+        if self.emulator is None:
+            raise RuntimeError("the emulator driver is not connected: call connect() first")
+        return self.emulator
 
     def joint_state(self) -> tuple[float, np.ndarray, np.ndarray]:
         with self._lock:
@@ -72,7 +101,7 @@ class EmulatorDriver(ArmDriver):
         self._stop.set()
 
     def set_obstacles(self, boxes: tuple) -> bool:
-        self.emulator.set_obstacles(list(boxes))
+        self._connected().set_obstacles(list(boxes))
         return True
 
     def execute(
@@ -118,7 +147,7 @@ class EmulatorDriver(ArmDriver):
 
         self._executing = True
         try:
-            result = self.emulator.execute(trajectory, release_time, monitor=step)
+            result = self._connected().execute(trajectory, release_time, monitor=step)
         finally:
             self._executing = False
         # Then the ball at rest where it stopped, so the tracker sees it stop.
@@ -137,16 +166,16 @@ class EmulatorDriver(ArmDriver):
         with self._lock:
             self._state = (time.time(), self.model.start_pose.copy(), np.zeros(7))
         if result.stopped_at is not None:
-            return ExecutionReport(STOPPED, "stopped", result.release_time)
+            return ExecutionReport(ExecutionOutcome.STOPPED, "stopped", result.release_time)
         hits = [c for c in result.contacts if c.kind in ("robot-self", "robot-obstacle")]
         if hits:
             first = hits[0]
             return ExecutionReport(
-                COLLISION,
+                ExecutionOutcome.COLLISION,
                 f"{first.kind}: {first.first} touched {first.second} at {first.time:.3f} s",
                 result.release_time,
             )
-        return ExecutionReport(COMPLETED, "", result.release_time)
+        return ExecutionReport(ExecutionOutcome.COMPLETED, "", result.release_time)
 
     def close(self) -> None:
         if self.emulator is not None:

@@ -42,6 +42,7 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -55,6 +56,9 @@ from gpn_hil.robot.baxter import BaxterModel, source_urdf_path
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 from robot_emulator.world import ArmRun, BaxterEmulator, EmulatorConfig
 
+if TYPE_CHECKING:
+    import zenoh
+
 logger = logging.getLogger(__name__)
 
 FAULTS_KEY = "emulator/faults"
@@ -65,6 +69,12 @@ MIN_COMMAND_GAP_S = 0.001  # closer commands give no velocity estimate (800 Hz i
 _FAULTS = ("normal", "silent", "nan", "renamed")
 
 
+class _Declared(Protocol):
+    """A zenoh publisher, subscriber or queryable: undeclared on `close()`."""
+
+    def undeclare(self) -> object: ...
+
+
 class WireRobot(ABC):
     """The physics loop, ground truth and fault injection every impersonation shares.
 
@@ -73,7 +83,7 @@ class WireRobot(ABC):
         model: the Baxter model.
     """
 
-    def __init__(self, session, model: BaxterModel | None = None) -> None:
+    def __init__(self, session: zenoh.Session, model: BaxterModel | None = None) -> None:
         self.session = session
         self.model = model or BaxterModel()
         self.emulator = BaxterEmulator(EmulatorConfig(), self.model)
@@ -87,7 +97,7 @@ class WireRobot(ABC):
         self._new_ball = False
         self._running = threading.Event()
         self._truth = session.declare_publisher(messages.GROUND_TRUTH_KEY)
-        self._declared = [session.declare_subscriber(FAULTS_KEY, self._on_fault)]
+        self._declared: list[_Declared] = [session.declare_subscriber(FAULTS_KEY, self._on_fault)]
         self._batch: dict[str, list] = {"times": [], "ball": [], "arm": [], "phase": []}
 
     # -- what an impersonation provides --------------------------------------------------------
@@ -137,7 +147,7 @@ class WireRobot(ABC):
     def _phase(self) -> int:
         if self.run.held:
             return messages.BALL_HELD
-        speed = np.linalg.norm(self.emulator._ball_state[1])
+        speed = np.linalg.norm(self.emulator.ball_state[1])
         if self.run.landed_on != "nothing" and speed < REST_SPEED:
             return messages.BALL_AT_REST
         return messages.BALL_FLYING
@@ -217,9 +227,11 @@ class EmulatedBaxter(WireRobot):
         "torso_t0",
     )
 
-    def __init__(self, session, model: BaxterModel | None = None, gripper_id: int = 65538) -> None:
+    def __init__(
+        self, session: zenoh.Session, model: BaxterModel | None = None, gripper_id: int = 65538
+    ) -> None:
         super().__init__(session, model)
-        from gpn_hil.drivers.baxter import baxter_keys
+        from gpn_hil.interface.ros1 import baxter_keys
 
         self.keys = baxter_keys("right")
         self.gripper_id = gripper_id
@@ -299,7 +311,7 @@ class EmulatedBaxter(WireRobot):
             self._holding = True
             logger.info("command timeout: holding")
             return
-        dt = self.emulator._dt
+        dt = self.emulator.time_step
         if mode == ros1.VELOCITY_MODE:
             self.target_qd = values
             self.target_q = self.target_q + values * dt
@@ -343,7 +355,7 @@ class EmulatedRos2ControlArm(WireRobot):
 
     def __init__(
         self,
-        session,
+        session: zenoh.Session,
         model: BaxterModel | None = None,
         joint_names: tuple[str, ...] = RIGHT_ARM_JOINTS,
         description: str | None = None,
@@ -433,7 +445,15 @@ class EmulatedRos2ControlArm(WireRobot):
         names = list(self.joint_names)
         if self.fault == "renamed":
             names[0] = f"{names[0]}_renamed"
-        self._states.put(messages.encode(joint_state_msg(now, names, q, qd)))
+        self._states.put(messages.encode(joint_state_msg(now, tuple(names), q, qd)))
+
+
+# The robots impersonated on their own wire, by the name of the driver backend that talks to
+# them (`gpn_hil.drivers.BACKENDS` entries with `wire_robot=True`; a test keeps the two equal).
+WIRE_ROBOTS: dict[str, type[WireRobot]] = {
+    "baxter": EmulatedBaxter,
+    "ros2_control": EmulatedRos2ControlArm,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -443,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
         "(a Baxter through zenoh-bridge-ros1, or a ros2_control arm through "
         "zenoh-bridge-ros2dds), to test the real-arm drivers without the robot."
     )
-    parser.add_argument("--robot", choices=("baxter", "ros2_control"), required=True)
+    parser.add_argument("--robot", choices=WIRE_ROBOTS, required=True)
     parser.add_argument(
         "--joint-names", nargs=7, help="ros2_control: the robot's names of the 7 arm joints"
     )
@@ -454,14 +474,15 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(args.verbose)
     stop = stop_on_signals()
     with open_session(args.connect, args.listen) as session:
-        if args.robot == "baxter":
-            robot: WireRobot = EmulatedBaxter(session)
-        else:
-            robot = EmulatedRos2ControlArm(
-                session,
-                joint_names=tuple(args.joint_names or RIGHT_ARM_JOINTS),
-                description=Path(args.description).read_text() if args.description else None,
-            )
+        options: dict[str, Any] = {}
+        if args.joint_names:
+            options["joint_names"] = tuple(args.joint_names)
+        if args.description:
+            options["description"] = Path(args.description).read_text()
+        if options and args.robot != "ros2_control":
+            print("error: --joint-names and --description are for ros2_control", file=sys.stderr)
+            return 2
+        robot = WIRE_ROBOTS[args.robot](session, **options)
         print(f"emulated {args.robot}: ready", flush=True)
         try:
             robot.serve(stop)

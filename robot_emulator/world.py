@@ -5,6 +5,11 @@ at the control rate, the gripper lets go of the ball at the release instant, and
 until it first touches the floor or an obstacle. It returns what happened: the executed arm
 trajectory, the ball trajectory, the landing point and every contact, with link names.
 
+`ArmRun` is the same run stepped by its caller (the wire-level robot emulations drive one from the
+commands they receive). Both drive the world only through its stepping API: `reset_to_start`,
+`command`/`hold`, `apply_ball_force`, `step`, `arm_state`, `ball_state`, `attach_ball`/
+`release_ball`, `contact_points`/`describe_contact` and `time_step`.
+
 Modelling choices, and why:
 - While held, the ball is kinematically attached: after every physics step it is placed at the
   gripper point and given that point's velocity. A real gripper holds the ball rigidly; a soft
@@ -22,7 +27,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +45,8 @@ logger = logging.getLogger(__name__)
 STOP_HOLD_S = 0.3
 # monitor(t, q, qd, ball, held) -> keep going?
 StepMonitor = Callable[[float, list, list, tuple, bool], bool]
+# pybullet ids of two touching things: (body_a, link_a, body_b, link_b); link -1 is a body's base.
+BodyLinkPair = tuple[int, int, int, int]
 
 
 @dataclass(frozen=True)
@@ -157,6 +164,10 @@ class BaxterEmulator:
         model: the Baxter model; the default one if None.
         obstacles: boxes to place in the world.
 
+    `execute` runs a whole throw. To step the world yourself (as `ArmRun` does): `reset_to_start`,
+    then per physics step `command` (or `hold`), `step`, and read `arm_state`, `ball_state` and
+    `contact_points`; `release_ball` lets go, `attach_ball` hands the gripper a new ball.
+
     Use as a context manager, or call `close()`.
     """
 
@@ -174,6 +185,10 @@ class BaxterEmulator:
         self._dt = 1.0 / self.config.physics_hz
         self._obstacles: dict[int, str] = {}
         self._initial_state: int | None = None
+        # The ball's (position, velocity) tuples as of the last step, and whether the gripper
+        # holds it; `attach_ball` sets both when the world is built.
+        self._ball_state: tuple[tuple[float, ...], tuple[float, ...]]
+        self._ball_held = True
         try:
             self._build_world()
             self.set_obstacles(obstacles)
@@ -222,7 +237,10 @@ class BaxterEmulator:
         )
         self._reset_robot(self.model.start_pose)
         self.allowed_self_contacts = self._apply_collision_filters()  # sorted link-name pairs
-        self._forces = self._motor_forces()
+        # Lists, built once: pybullet converts its arguments on every motor command.
+        self._forces = list(self._motor_forces())
+        self._position_gains = [self.config.position_gain] * 7
+        self._velocity_gains = [self.config.velocity_gain] * 7
 
     def _apply_collision_filters(self) -> frozenset[tuple[str, str]]:
         # Allowed robot pairs, and the ball against the gripper holding it, never collide.
@@ -258,7 +276,7 @@ class BaxterEmulator:
     def _reset_robot(self, arm_positions: np.ndarray) -> None:
         for joint, q in zip(self._arm, arm_positions, strict=True):
             pb.resetJointState(self.robot, joint, float(q), 0.0, physicsClientId=self._client)
-        self._attach_ball()
+        self.attach_ball()
 
     def set_obstacles(self, obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle]) -> None:
         """Replace the world's box obstacles."""
@@ -290,9 +308,138 @@ class BaxterEmulator:
         """The pybullet client id of this world (for inspection and benchmarks)."""
         return self._client
 
-    # -- running ----------------------------------------------------------------------------
+    @property
+    def time_step(self) -> float:
+        """Duration of one physics step (`step`), s."""
+        return self._dt
 
-    def _attach_ball(self) -> None:
+    # -- stepping ---------------------------------------------------------------------------
+
+    def reset_to_start(self) -> None:
+        """Restore the snapshot: arm at rest at the start pose, ball in the gripper, no contacts.
+
+        Taken by `set_obstacles`, so nothing of an earlier run carries over.
+        """
+        pb.restoreState(self._initial_state, physicsClientId=self._client)
+        self.attach_ball()
+
+    def command(
+        self, positions: Sequence[float] | np.ndarray, velocities: Sequence[float] | np.ndarray
+    ) -> None:
+        """Set the right-arm motor targets, held until the next command.
+
+        Args:
+            positions: (7,) joint targets, rad, in `RIGHT_ARM_JOINTS` order.
+            velocities: (7,) feed-forward joint velocities, rad/s.
+        """
+        pb.setJointMotorControlArray(
+            self.robot,
+            self._arm,
+            pb.POSITION_CONTROL,
+            targetPositions=positions,
+            targetVelocities=velocities,
+            forces=self._forces,
+            positionGains=self._position_gains,
+            velocityGains=self._velocity_gains,
+            physicsClientId=self._client,
+        )
+
+    def hold(self, positions: Sequence[float] | np.ndarray) -> None:
+        """Hold the right arm at (7,) joint positions, rad, with zero velocity."""
+        self.command(positions, [0.0] * 7)
+
+    def apply_ball_force(self, force: Sequence[float]) -> None:
+        """Push the ball's centre with (3,) `force`, N, world frame, during the next `step` only.
+
+        pybullet clears external forces after every step, so apply it before each one.
+        """
+        pb.applyExternalForce(
+            self.ball, -1, force, self._ball_state[0], pb.WORLD_FRAME, physicsClientId=self._client
+        )
+
+    def step(self) -> None:
+        """Advance the physics by `time_step`, then update `ball_state`.
+
+        A held ball is put back at the gripper point with that point's velocity (the rigid grip
+        of the module docstring); a released one is read from the simulation.
+        """
+        c = self._client
+        pb.stepSimulation(physicsClientId=c)
+        if self._ball_held:
+            self._place_ball_in_gripper()
+        else:
+            self._ball_state = (
+                pb.getBasePositionAndOrientation(self.ball, physicsClientId=c)[0],
+                pb.getBaseVelocity(self.ball, physicsClientId=c)[0],
+            )
+
+    def arm_state(self) -> tuple[list[float], list[float]]:
+        """The right arm's measured joint state now.
+
+        Returns:
+            (7,) positions, rad, and (7,) velocities, rad/s, in `RIGHT_ARM_JOINTS` order (lists,
+            for speed).
+        """
+        states = pb.getJointStates(self.robot, self._arm, physicsClientId=self._client)
+        return [s[0] for s in states], [s[1] for s in states]
+
+    @property
+    def ball_state(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The ball's (3,) centre position, m, and (3,) velocity, m/s, world frame, as of the
+        last `step` or `attach_ball` (tuples, for speed)."""
+        return self._ball_state
+
+    @property
+    def ball_held(self) -> bool:
+        """Whether the gripper holds the ball."""
+        return self._ball_held
+
+    def attach_ball(self) -> None:
+        """Put a ball in the gripper where it is now (a person hands it one); it is held."""
+        self._ball_held = True
+        self._place_ball_in_gripper()
+
+    def release_ball(self) -> None:
+        """Let go of the ball: from the next `step` on it flies from its current state."""
+        self._ball_held = False
+
+    def contact_points(self) -> list[tuple[BodyLinkPair, tuple[float, float, float]]]:
+        """Where things touch now, after the last `step`.
+
+        Returns:
+            one (pair, position) per contact point: the pybullet `BodyLinkPair` and a (3,) point
+            on its first body, m. Only points where the shapes touch, or where Bullet applies a
+            contact force, count: it also keeps manifold points up to a few mm apart.
+        """
+        return [
+            ((point[1], point[3], point[2], point[4]), point[5])
+            for point in pb.getContactPoints(physicsClientId=self._client)
+            # point[8] is the separation, m; point[9] the normal force, N. A point apart still
+            # counts when it pushes (a speculative contact deflecting the ball).
+            if not (point[8] > 0.0 and point[9] <= 0.0)
+        ]
+
+    def describe_contact(
+        self, pair: BodyLinkPair, time: float, position: Sequence[float]
+    ) -> Contact:
+        """The `Contact`, with kind and names, of a pair from `contact_points`.
+
+        Args:
+            pair: the touching bodies and links.
+            time: s, when the contact was seen.
+            position: (3,) the contact point on the first body, m.
+        """
+        body_a, link_a, body_b, link_b = pair
+        x, y, z = position
+        return Contact(
+            kind=self._classify(body_a, body_b),
+            first=self._name(body_a, link_a),
+            second=self._name(body_b, link_b),
+            time=time,
+            position=(x, y, z),
+        )
+
+    def _place_ball_in_gripper(self) -> None:
         # Called every physics step while the ball is held, so it avoids numpy for 3-vectors.
         c = self._client
         state = pb.getLinkState(
@@ -430,28 +577,6 @@ class BaxterEmulator:
             raise RuntimeError("the ball was never released")
         return run.result(None if stop_step is None else (stop_step + 1) * dt)
 
-    def _hold(self, positions: list[float], forces: list[float]) -> None:
-        pb.setJointMotorControlArray(
-            self.robot,
-            self._arm,
-            pb.POSITION_CONTROL,
-            targetPositions=positions,
-            targetVelocities=[0.0] * 7,
-            forces=forces,
-            positionGains=[self.config.position_gain] * 7,
-            velocityGains=[self.config.velocity_gain] * 7,
-            physicsClientId=self._client,
-        )
-
-    def _touchdown(self, state: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, float]:
-        # The contact is seen at the end of the step that reached the floor; solve the last
-        # (drag-free, 1 ms) ballistic arc from the state before it for the exact touchdown.
-        p, v = np.asarray(state[0]), np.asarray(state[1])
-        g, r = self.model.config.gravity, self.model.ball_radius
-        height = max(p[2] - r, 0.0)
-        t = (v[2] + np.sqrt(v[2] ** 2 + 2 * g * height)) / g
-        return p[:2] + v[:2] * t, float(t)
-
     def close(self) -> None:
         """Disconnect from pybullet; idempotent."""
         if self._client is not None and self._client >= 0:
@@ -472,6 +597,8 @@ class ArmRun:
     `BaxterEmulator.execute` drives one through a whole trajectory; the wire-level robot
     emulations (`robot_emulator.wire_robots`) drive one from the commands they receive. It
     starts from the emulator's snapshot (start pose, ball in hand); times are s since then.
+    It adds to the emulator's stepping API the bookkeeping of a throw: the release, the landing,
+    the contacts that begin, and (with `record`) the arm's and the ball's trajectories.
 
     Args:
         emulator: the world it steps.
@@ -481,29 +608,21 @@ class ArmRun:
     def __init__(self, emulator: BaxterEmulator, record: bool = True) -> None:
         self.emulator = emulator
         self.record = record
-        c = emulator._client
-        pb.restoreState(emulator._initial_state, physicsClientId=c)
-        emulator._attach_ball()
-        self._forces = list(emulator._forces)
-        self._kp = [emulator.config.position_gain] * 7
-        self._kd = [emulator.config.velocity_gain] * 7
+        emulator.reset_to_start()
         ball = emulator.model.config.ball
         self._drag = ball.drag_constant() if emulator.config.drag else 0.0
         self.steps = 0
-        states = pb.getJointStates(emulator.robot, emulator._arm, physicsClientId=c)
-        self.q = [s[0] for s in states]
-        self.qd = [s[1] for s in states]
+        self.q, self.qd = emulator.arm_state()
         self._clear()
 
     def _clear(self) -> None:
-        self.held = True
         self.arm_t: list[float] = []
         self.arm_q: list[list[float]] = []
         self.arm_qd: list[list[float]] = []
         self.ball_t: list[float] = []
         self.ball_p: list[tuple] = []
         self.contacts: list[Contact] = []
-        self._touching: set[tuple] = set()
+        self._touching: set[BodyLinkPair] = set()
         self.release_state: tuple | None = None
         self.landing_point: np.ndarray | None = None
         self.landing_time: float | None = None
@@ -512,109 +631,91 @@ class ArmRun:
     @property
     def t(self) -> float:
         """s since the run began."""
-        return self.steps * self.emulator._dt
+        return self.steps * self.emulator.time_step
 
     @property
     def ball(self) -> tuple:
         """(3,) the ball centre, m."""
-        return self.emulator._ball_state[0]
+        return self.emulator.ball_state[0]
 
-    def command(self, q, qd) -> None:
+    @property
+    def held(self) -> bool:
+        """Whether the gripper still holds the ball."""
+        return self.emulator.ball_held
+
+    def command(self, q: Sequence[float] | np.ndarray, qd: Sequence[float] | np.ndarray) -> None:
         """Joint-motor targets (7,) positions, rad, and (7,) velocities, rad/s."""
-        e = self.emulator
-        pb.setJointMotorControlArray(
-            e.robot,
-            e._arm,
-            pb.POSITION_CONTROL,
-            targetPositions=q,
-            targetVelocities=qd,
-            forces=self._forces,
-            positionGains=self._kp,
-            velocityGains=self._kd,
-            physicsClientId=e._client,
-        )
+        self.emulator.command(q, qd)
 
-    def hold(self, q) -> None:
+    def hold(self, q: Sequence[float] | np.ndarray) -> None:
         """Hold the (7,) positions with zero velocity."""
-        self.emulator._hold(list(q), self._forces)
+        self.emulator.hold(q)
 
     def new_ball(self) -> None:
         """A new ball in the gripper where it is now (a person hands it one); the records of
         the previous throw are dropped."""
         self._clear()
-        self.emulator._attach_ball()
+        self.emulator.attach_ball()
 
     def step(self, release: bool = False) -> None:
         """One physics step; with `release`, the gripper lets go at its end (if it holds)."""
-        e, c = self.emulator, self.emulator._client
-        if not self.held and self._drag > 0.0:
-            v = np.array(e._ball_state[1])
-            force = -self._drag * e.model.config.ball.mass * np.linalg.norm(v) * v
-            pb.applyExternalForce(
-                e.ball, -1, force, e._ball_state[0], pb.WORLD_FRAME, physicsClientId=c
-            )
-        before_step = e._ball_state
-        pb.stepSimulation(physicsClientId=c)
+        e = self.emulator
+        if not e.ball_held and self._drag > 0.0:
+            v = np.array(e.ball_state[1])
+            e.apply_ball_force(-self._drag * e.model.config.ball.mass * np.linalg.norm(v) * v)
+        before_step = e.ball_state
+        e.step()
         self.steps += 1
         t = self.t
-        states = pb.getJointStates(e.robot, e._arm, physicsClientId=c)
-        self.q = [s[0] for s in states]
-        self.qd = [s[1] for s in states]
+        self.q, self.qd = e.arm_state()
         if self.record:
             self.arm_t.append(t)
             self.arm_q.append(self.q)
             self.arm_qd.append(self.qd)
-        if self.held:
-            e._attach_ball()
-            if release:
-                self.held = False
-                self.release_state = (t, *e._ball_state)
-                self._record_ball(t)
-        else:
-            e._ball_state = (
-                pb.getBasePositionAndOrientation(e.ball, physicsClientId=c)[0],
-                pb.getBaseVelocity(e.ball, physicsClientId=c)[0],
-            )
+        if not e.ball_held:
+            self._record_ball(t)
+        elif release:
+            e.release_ball()
+            self.release_state = (t, *e.ball_state)
             self._record_ball(t)
         self._contacts(t, before_step)
 
     def _record_ball(self, t: float) -> None:
         if self.record:
             self.ball_t.append(t)
-            self.ball_p.append(self.emulator._ball_state[0])
+            self.ball_p.append(self.emulator.ball_state[0])
 
     def _contacts(self, t: float, before_step: tuple) -> None:
         e = self.emulator
-        for point in pb.getContactPoints(physicsClientId=e._client):
-            # Bullet keeps manifold points up to a few mm apart; a point counts when the
-            # shapes touch or when it pushes (a speculative contact deflecting the ball).
-            if point[8] > 0.0 and point[9] <= 0.0:
+        for pair, position in e.contact_points():
+            if pair in self._touching:
                 continue
-            key = (point[1], point[3], point[2], point[4])
-            if key in self._touching:
-                continue
-            self._touching.add(key)
-            contact = Contact(
-                kind=e._classify(point[1], point[2]),
-                first=e._name(point[1], point[3]),
-                second=e._name(point[2], point[4]),
-                time=t,
-                position=tuple(point[5]),
-            )
+            self._touching.add(pair)
+            contact = e.describe_contact(pair, t, position)
             self.contacts.append(contact)
             if (
                 self.landed_on == "nothing"
-                and not self.held
+                and not e.ball_held
                 and "ball" in (contact.first, contact.second)
             ):
                 other = contact.second if contact.first == "ball" else contact.first
                 if other == "floor":
                     self.landed_on = "floor"
-                    self.landing_point, dt_land = e._touchdown(before_step)
-                    self.landing_time = t - e._dt + dt_land
+                    self.landing_point, dt_land = self._touchdown(before_step)
+                    self.landing_time = t - e.time_step + dt_land
                 elif other.startswith("obstacle/"):
                     self.landed_on = other
-                    self.landing_point, self.landing_time = np.array(e._ball_state[0][:2]), t
+                    self.landing_point, self.landing_time = np.array(e.ball_state[0][:2]), t
+
+    def _touchdown(self, state: tuple) -> tuple[np.ndarray, float]:
+        # The contact is seen at the end of the step that reached the floor; solve the last
+        # (drag-free, 1 ms) ballistic arc from the state before it for the exact touchdown.
+        p, v = np.asarray(state[0]), np.asarray(state[1])
+        model = self.emulator.model
+        g, r = model.config.gravity, model.ball_radius
+        height = max(p[2] - r, 0.0)
+        t = (v[2] + np.sqrt(v[2] ** 2 + 2 * g * height)) / g
+        return p[:2] + v[:2] * t, float(t)
 
     def result(self, stopped_at: float | None = None) -> ThrowResult:
         """What the recorded run did."""

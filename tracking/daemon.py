@@ -32,12 +32,19 @@ import queue
 import sys
 import time
 from collections import Counter
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import add_endpoint_arguments, open_session
 from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from gpn_hil.interface.landing import LandingEvent
+    from tracking.frames import MocapFrame
 
 logger = logging.getLogger("gpn_hil.tracker")
 
@@ -50,7 +57,7 @@ class TrackerDaemon:
         args: the parsed command line.
     """
 
-    def __init__(self, session, args: argparse.Namespace) -> None:
+    def __init__(self, session: zenoh.Session, args: argparse.Namespace) -> None:
         from gpn_hil.motion.obstacles import ObstacleMap
         from gpn_hil.robot.baxter import BaxterModel
         from tracking.landing import LandingSettings
@@ -115,7 +122,7 @@ class TrackerDaemon:
         self.errors[reason] += 1
         logger.warning("dropped %s: %s [%d so far]", reason, detail, self.errors[reason])
 
-    def _on_driver_status(self, sample) -> None:
+    def _on_driver_status(self, sample: zenoh.Sample) -> None:
         try:
             msg = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus")
         except messages.MessageError as exc:
@@ -123,7 +130,7 @@ class TrackerDaemon:
             return
         self._driver_throw = int(msg.throw_id)
 
-    def _attributed(self, event):
+    def _attributed(self, event: LandingEvent) -> LandingEvent:
         """The event with the driver's throw id when its source numbers none."""
         if event.throw_id == 0 and self._driver_throw:
             return dataclasses.replace(event, throw_id=self._driver_throw)
@@ -157,6 +164,7 @@ class TrackerDaemon:
         truth = GroundTruth(
             joined["times"], joined["ball"], joined["arm"], joined["phase"], throw_id
         )
+        assert self.mocap is not None  # only the emulator source subscribes to ground truth
         frames = self.mocap.capture(truth, after=self._last_frame_time)
         if frames:
             self._last_frame_time = max(f.capture_time for f in frames)
@@ -179,10 +187,11 @@ class TrackerDaemon:
         except (ValueError, ObstacleMapError) as exc:
             self._count("bad obstacle map", str(exc))
             return
+        assert self.mocap is not None  # only the emulator source subscribes to obstacles
         self.mocap.set_obstacles(tuple(obstacles.obstacles))
         logger.info("obstacles: %d boxes", len(obstacles.obstacles))
 
-    def handle_frame(self, frame) -> None:
+    def handle_frame(self, frame: MocapFrame) -> None:
         """Republish a frame and publish what the tracker makes of it."""
         from gpn_hil.interface.landing import landing_to_msg
         from tracking.wire import frame_to_msg
@@ -190,7 +199,8 @@ class TrackerDaemon:
         if self.natnet_server is not None:
             self.natnet_server.send(frame)
         events = self.tracker.process(frame)
-        if frame.ball() is None or np.isfinite(frame.ball().position).all():
+        ball = frame.ball()
+        if ball is None or np.isfinite(ball.position).all():
             self.frames_out.put(messages.encode(frame_to_msg(frame)))
             self.frames_published += 1
         self._last_frame_wall = time.monotonic()

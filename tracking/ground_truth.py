@@ -9,11 +9,15 @@ its flight would for a tracker that only follows its flight.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gpn_hil.interface.messages import BALL_AT_REST, BALL_FLYING, BALL_HELD
 from gpn_hil.robot.kinematics import ArmKinematics
+
+if TYPE_CHECKING:
+    from robot_emulator.world import ThrowResult
 
 # The phases of the wire message, so an emulator's ground truth and this one agree.
 HELD, FLYING, AT_REST = BALL_HELD, BALL_FLYING, BALL_AT_REST
@@ -56,7 +60,7 @@ class GroundTruth:
     @classmethod
     def from_throw(
         cls,
-        result,
+        result: ThrowResult,
         kinematics: ArmKinematics,
         hold_s: float = 0.3,
         throw_id: int = 0,

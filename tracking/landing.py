@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpn_hil.interface.landing import BLOCKED, LANDED, NOT_OBSERVED, LandingEvent
+from gpn_hil.interface.landing import LandingEvent, LandingOutcome
 
 
 @dataclass(frozen=True)
@@ -241,6 +241,8 @@ class LandingEstimator:
         )
 
     def _confirm_blocked(self, time: float, position: np.ndarray) -> LandingEvent | None:
+        # Only called while a stop awaits confirmation; its time is always known.
+        assert self._blocked is not None and self._blocked.time is not None
         self._after.append((time, position))
         if time - self._blocked.time < self.settings.confirm_s or len(self._after) < 4:
             return None
@@ -283,7 +285,14 @@ class LandingEstimator:
         point = fit.predict(when)[:2]
         sigma = fit.horizontal_sigma(when, self._floor_variance)
         return LandingEvent(
-            LANDED, point, float(when), self.resting_height, sigma, fit.n, final, self.throw_id
+            LandingOutcome.LANDED,
+            point,
+            float(when),
+            self.resting_height,
+            sigma,
+            fit.n,
+            final,
+            self.throw_id,
         )
 
     def _forecast(self) -> LandingEvent | None:
@@ -312,7 +321,14 @@ class LandingEstimator:
         point = fit.predict(end_time)[:2]
         sigma = fit.horizontal_sigma(end_time, self._floor_variance)
         self._blocked = LandingEvent(
-            BLOCKED, point, float(end_time), height, sigma, fit.n, True, self.throw_id
+            LandingOutcome.BLOCKED,
+            point,
+            float(end_time),
+            height,
+            sigma,
+            fit.n,
+            True,
+            self.throw_id,
         )
         self._after, self._outliers = list(self._outliers), []
         return None
@@ -329,7 +345,7 @@ class LandingEstimator:
             return self.final
         forecast = self._landing_estimate(final=True)
         self.final = LandingEvent(
-            NOT_OBSERVED,
+            LandingOutcome.NOT_OBSERVED,
             None if forecast is None else forecast.point,
             None if forecast is None else forecast.time,
             None,

@@ -136,10 +136,11 @@ def parse_server_info(payload: memoryview) -> ServerInfo:
         raise NatNetError("short packet", f"server info of {len(payload)} bytes, need 279")
     name = bytes(payload[:256]).split(b"\0", 1)[0].decode(errors="replace")
     clock, port, multicast, group = _SERVERINFO_TAIL.unpack_from(payload, 264)
+    v = payload[256:264]
     return ServerInfo(
         name,
-        tuple(payload[256:260]),
-        tuple(payload[260:264]),
+        (v[0], v[1], v[2], v[3]),
+        (v[4], v[5], v[6], v[7]),
         clock,
         port,
         bool(multicast),
@@ -239,6 +240,8 @@ class NatNetServer:
         command_port, data_port: Motive's ports (1510, 1511) by default; 0 picks free ones.
         multicast: send frames to `multicast_group`:data_port instead of each connected client.
         name: the server name reported in NAT_SERVERINFO.
+        multicast_interface: the address of the interface multicast frames leave from (Motive's
+            "Local Interface"); None lets the OS route them.
     """
 
     def __init__(
@@ -249,6 +252,7 @@ class NatNetServer:
         multicast: bool = False,
         multicast_group: str = MULTICAST_GROUP,
         name: str = "gpn-hil emulated Motive",
+        multicast_interface: str | None = None,
     ) -> None:
         self.errors: Counter[str] = Counter()
         self.clients: set[tuple[str, int]] = set()
@@ -257,6 +261,10 @@ class NatNetServer:
         self._command.settimeout(0.2)
         self._data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+        if multicast_interface is not None:
+            self._data.setsockopt(
+                socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(multicast_interface)
+            )
         self.command_port = self._command.getsockname()[1]
         self.data_port = data_port
         self.info = ServerInfo(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from typing import Any
 
 import numpy as np
 
@@ -17,7 +18,7 @@ from tracking.frames import Marker, MocapFrame
 from tracking.ground_truth import GroundTruth
 
 
-def frame_to_msg(frame: MocapFrame):
+def frame_to_msg(frame: MocapFrame) -> Any:
     """gpn_hil_msgs/msg/MocapFrame."""
     point, marker = (
         message_type("geometry_msgs/msg/Point"),
@@ -41,7 +42,7 @@ def frame_to_msg(frame: MocapFrame):
     )
 
 
-def frame_from_msg(msg) -> MocapFrame:
+def frame_from_msg(msg: Any) -> MocapFrame:
     """A `MocapFrame` (delivered now). NaN positions are kept: the tracker counts and drops
     such frames itself, as it does for any other source."""
     markers = tuple(
@@ -80,7 +81,7 @@ def ground_truth_to_msgs(truth: GroundTruth, batch_s: float = 0.01) -> list:
     return messages
 
 
-def ground_truth_from_msg(msg) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def ground_truth_from_msg(msg: Any) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The batch of samples in one message: throw id, times (n,), ball (n, 3), arm (n, 7),
     phases (n,).
 

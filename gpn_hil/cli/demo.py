@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gpn_hil.interface.requests import RequestStatus
 from gpn_hil.motion.obstacles import BoxObstacle, ObstacleMap
 
 WALL = BoxObstacle("wall", (0.98, -1.11, 0.5), (0.03, 0.35, 0.5), yaw=0.46)
@@ -31,7 +32,6 @@ TARGETS = (
 
 def run_demo(out: Path, fast: bool = False, model: str | None = None, seed: int = 0) -> int:
     """Run the demo (planner sampling seeded by `seed`); 0 if every target was hit."""
-    from gpn_hil.cli import _attempt_line
     from gpn_hil.cli.plots import plot_attempts
     from gpn_hil.hil.operator import Operator
     from gpn_hil.hil.stack import DaemonError, local_stack
@@ -59,7 +59,7 @@ def run_demo(out: Path, fast: bool = False, model: str | None = None, seed: int 
                     0.1,
                     10,
                     known,
-                    on_attempt=lambda a: print(_attempt_line(a), flush=True),
+                    on_attempt=lambda a: print(a.summary(), flush=True),
                     seed=seed + number,
                 )
                 path = plot_attempts(
@@ -78,10 +78,10 @@ def run_demo(out: Path, fast: bool = False, model: str | None = None, seed: int 
     print("\noutcome:")
     for number, name, result, path in outcomes:
         verdict = (
-            f"hit on attempt {result['hit_attempt']}"
-            if result["status"] == "hit"
-            else f"{result['status']}: {result.get('reason', '')}"
+            f"hit on attempt {result.hit_attempt}"
+            if result.status == RequestStatus.HIT
+            else f"{result.status}: {result.reason}"
         )
         print(f"  target {number} ({name}): {verdict}  [{path}]")
     print(f"demo took {time.monotonic() - start:.0f} s")
-    return 0 if all(r["status"] == "hit" for _, _, r, _ in outcomes) else 1
+    return 0 if all(r.status == RequestStatus.HIT for _, _, r, _ in outcomes) else 1

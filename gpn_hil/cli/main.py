@@ -6,11 +6,16 @@ import argparse
 import logging
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from gpn_hil import shipped
+
+if TYPE_CHECKING:
+    import zenoh
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +57,8 @@ def _throw_demo(args: argparse.Namespace) -> int:
                 print(f"error: no clean forward throw in {args.max_tries} tries", file=sys.stderr)
                 return 1
     predicted = forward.predict(policy).landing[0]
+    # No monitor stopped the throw, so the gripper let go (`execute` raises otherwise).
+    assert result.release_velocity is not None
     path = plot_throws([result], forward.kinematics, Path(args.out), title="gpn-hil throw demo")
     print("policy [θ_T (7), θ̇_T (7), t_T]:", " ".join(f"{v:.4f}" for v in policy))
     print(
@@ -138,22 +145,25 @@ def _figure1(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from gpn_hil.learning.generative import family
     from gpn_hil.learning.generative.base import CheckpointError
-    from gpn_hil.learning.generative.flow import FlowConfig, FlowTrainer
-    from gpn_hil.learning.generative.gpn import GPNConfig, GPNTrainer
     from gpn_hil.robot.baxter import BaxterModel
 
     with np.load(args.repertoire) as data:
         policies, landing = data["policies"], data["landing"]
     landed = np.isfinite(landing).all(axis=1)
-    common = {"epochs": args.epochs, "seed": args.seed, "batch_size": args.batch_size}
-    if args.model == "gpn":
-        config = GPNConfig(**common, generator_steps=args.generator_steps)
-        trainer = GPNTrainer(policies[landed], landing[landed], config, BaxterModel())
-    else:
-        trainer = FlowTrainer(
-            policies[landed], landing[landed], FlowConfig(**common), BaxterModel()
+    chosen = family(args.model)
+    settings = {"epochs": args.epochs, "seed": args.seed, "batch_size": args.batch_size}
+    if args.generator_steps is not None:
+        settings["generator_steps"] = args.generator_steps
+    try:
+        config = chosen.config(**settings)
+    except TypeError:
+        print(
+            f"error: --generator-steps is not a setting of the {args.model} family", file=sys.stderr
         )
+        return 2
+    trainer = chosen.trainer(policies[landed], landing[landed], config, BaxterModel())
     out = Path(args.out)
     if out.exists() and not args.restart:
         try:
@@ -201,20 +211,11 @@ def _executable(retimer, policy: np.ndarray):
     return throw.trajectory, throw.release_time
 
 
-def _attempt_line(attempt: dict) -> str:
-    error = "" if attempt.get("error_m") is None else f"{attempt['error_m'] * 100:6.1f} cm"
-    observed = attempt.get("observed")
-    where = "" if observed is None else f"landed ({observed[0]:+.2f}, {observed[1]:+.2f})"
-    return (
-        f"  attempt {attempt['number']:>2}: {attempt['outcome']:<16} {error:>9}  {where}"
-        f"  {attempt.get('reason', '')}".rstrip()
-    )
-
-
 def _throw(args: argparse.Namespace) -> int:
     from gpn_hil.cli.plots import plot_attempts
     from gpn_hil.hil.operator import Operator
     from gpn_hil.interface.bus import open_session
+    from gpn_hil.interface.requests import RequestStatus
     from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
 
     known = None
@@ -236,7 +237,7 @@ def _throw(args: argparse.Namespace) -> int:
             args.max_attempts,
             known,
             adapt=not args.no_adapt,
-            on_attempt=lambda a: print(_attempt_line(a), flush=True),
+            on_attempt=lambda a: print(a.summary(), flush=True),
             timeout_s=args.timeout,
         )
         operator.close()
@@ -247,21 +248,22 @@ def _throw(args: argparse.Namespace) -> int:
         Path(args.out),
         obstacles=tuple(known.obstacles) if known else (),
     )
-    if result["status"] == "hit":
-        print(f"HIT on attempt {result['hit_attempt']} of {args.max_attempts}; wrote {path}")
+    if result.status == RequestStatus.HIT:
+        print(f"HIT on attempt {result.hit_attempt} of {args.max_attempts}; wrote {path}")
         return 0
-    print(f"{result['status'].upper()}: {result.get('reason', '')}; wrote {path}")
+    print(f"{result.status.upper()}: {result.reason}; wrote {path}")
     return 1
 
 
 def _up(args: argparse.Namespace) -> int:
+    from gpn_hil.drivers import BACKENDS
     from gpn_hil.hil.stack import DaemonError, local_stack
     from gpn_hil.interface.lifecycle import stop_on_signals
 
     stop = stop_on_signals()
     try:
-        if args.fast and args.backend != "emulator":
-            print("error: --fast is for the emulator backend only", file=sys.stderr)
+        if args.fast and BACKENDS[args.backend].wire_robot:
+            print("error: --fast is for the in-process emulator backend only", file=sys.stderr)
             return 2
         with local_stack(
             args.endpoint,
@@ -270,7 +272,7 @@ def _up(args: argparse.Namespace) -> int:
             echo=args.verbose,
             backend=args.backend,
         ):
-            robot = "" if args.backend == "emulator" else ", the emulated robot on its wire"
+            robot = ", the emulated robot on its wire" if BACKENDS[args.backend].wire_robot else ""
             print(
                 f"stack up on {args.endpoint}: router{robot}, gpn-hil-driver ({args.backend}), "
                 "gpn-hil-tracker, gpn-hil-planner. Ctrl-C stops it."
@@ -287,19 +289,22 @@ def _up(args: argparse.Namespace) -> int:
 def _home(args: argparse.Namespace) -> int:
     from gpn_hil.hil.stack import wait_for
     from gpn_hil.interface import messages
+    from gpn_hil.interface.arm import DriverState
     from gpn_hil.interface.bus import open_session
     from gpn_hil.robot.baxter import BaxterModel
 
     latest: dict = {}
     start = BaxterModel().start_pose
+
+    def keep(key: str, kind: str) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            latest[key] = messages.decode(sample.payload.to_bytes(), kind)
+
+        return on_sample
+
     with open_session(args.connect, args.listen) as session:
         subscribers = [
-            session.declare_subscriber(
-                key,
-                lambda s, key=key, kind=kind: latest.__setitem__(
-                    key, messages.decode(s.payload.to_bytes(), kind)
-                ),
-            )
+            session.declare_subscriber(key, keep(key, kind))
             for key, kind in (
                 (messages.DRIVER_STATUS_KEY, "gpn_hil_msgs/msg/DriverStatus"),
                 (messages.JOINT_STATES_KEY, "sensor_msgs/msg/JointState"),
@@ -314,7 +319,7 @@ def _home(args: argparse.Namespace) -> int:
 
         def at_start() -> bool:
             away = np.abs(np.asarray(latest[messages.JOINT_STATES_KEY].position) - start).max()
-            return away < 0.02 and latest[messages.DRIVER_STATUS_KEY].state == "idle"
+            return away < 0.02 and latest[messages.DRIVER_STATUS_KEY].state == DriverState.IDLE
 
         home = wait_for(at_start, args.timeout)
         status = latest[messages.DRIVER_STATUS_KEY]
@@ -370,7 +375,7 @@ def _experiment(args: argparse.Namespace) -> int:
     from gpn_hil.experiments.runner import run_experiments
     from gpn_hil.experiments.settings import ExperimentSettings, SettingsError
 
-    overrides = {
+    overrides: dict[str, Any] = {
         name: value
         for name, value in (
             ("grid", args.grid),
@@ -410,6 +415,9 @@ def _experiment(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `gpn-hil` and its subcommands."""
+    from gpn_hil.drivers import BACKENDS
+    from gpn_hil.learning.generative import FAMILIES
+
     parser = argparse.ArgumentParser(
         prog="gpn-hil",
         description=(
@@ -510,9 +518,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument(
         "--model",
-        choices=("gpn", "flow"),
+        choices=FAMILIES,
         default="gpn",
-        help="generator family: the paper's GAN (gpn) or conditional flow matching (flow)",
+        help="generator family: "
+        + "; ".join(f"{name}, {entry.summary}" for name, entry in FAMILIES.items()),
     )
     train.add_argument(
         "--repertoire",
@@ -525,8 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--generator-steps",
         type=int,
-        default=20,
-        help="gpn only: generator updates per discriminator update (20)",
+        help="gpn only: generator updates per discriminator update (default: the paper's 20)",
     )
     train.add_argument("--seed", type=int, default=0, help="seed (0)")
     train.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")
@@ -574,10 +582,12 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--model", help="generative model checkpoint for the planner")
     up.add_argument(
         "--backend",
-        choices=("emulator", "baxter", "ros2_control"),
+        choices=BACKENDS,
         default="emulator",
-        help="arm driver backend; baxter and ros2_control drive the pybullet Baxter "
-        "impersonating that robot on its own wire protocol (real time)",
+        help="arm driver backend ("
+        + "; ".join(f"{name}: {backend.summary}" for name, backend in BACKENDS.items())
+        + "); a real-arm backend drives the pybullet Baxter impersonating that robot on its "
+        "own wire protocol (real time)",
     )
     up.set_defaults(handler=_up)
 
@@ -686,7 +696,3 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     return args.handler(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, Protocol, cast
 
 import matplotlib
 
@@ -10,9 +11,27 @@ matplotlib.use("Agg")  # headless: figures go to files
 import matplotlib.pyplot as plt
 import numpy as np
 
+from gpn_hil.interface.requests import Attempt, AttemptOutcome
 from gpn_hil.motion.obstacles import BoxObstacle
 from gpn_hil.robot.kinematics import ArmKinematics
 from robot_emulator.world import ThrowResult
+
+
+class _Axes3D(Protocol):
+    """The part of `mpl_toolkits.mplot3d.Axes3D` these figures use (mpl_toolkits ships no types)."""
+
+    def plot(self, *args: Any, **kwargs: Any) -> object: ...
+    def scatter(self, *args: Any, **kwargs: Any) -> object: ...
+    def set_xlabel(self, label: str) -> object: ...
+    def set_ylabel(self, label: str) -> object: ...
+    def set_zlabel(self, label: str) -> object: ...
+    def set_title(self, label: str) -> object: ...
+
+
+def _axes_3d(fig: plt.Figure, index: int) -> _Axes3D:
+    # projection="3d" makes an Axes3D; matplotlib's stubs type add_subplot as Axes whatever the
+    # projection.
+    return cast(_Axes3D, fig.add_subplot(1, 2, index, projection="3d"))
 
 
 def plot_throws(
@@ -42,7 +61,7 @@ def plot_throws(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig = plt.figure(figsize=(12, 5.5))
-    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    ax3 = _axes_3d(fig, 1)
     ax2 = fig.add_subplot(1, 2, 2)
     for result in results:
         tool = kinematics.forward(result.arm_positions)["tool_position"]
@@ -69,7 +88,7 @@ def plot_throws(
     return _finish(fig, ax3, "end effector (red), ball (blue), landing (magenta)", title, path)
 
 
-def _finish(fig: plt.Figure, ax3: plt.Axes, subtitle: str, title: str, path: Path) -> Path:
+def _finish(fig: plt.Figure, ax3: _Axes3D, subtitle: str, title: str, path: Path) -> Path:
     # Shared by the figures: label the 3-D view, title, save, free the figure.
     ax3.set_xlabel("x (m)")
     ax3.set_ylabel("y (m)")
@@ -113,7 +132,7 @@ def plot_repertoire(
     image = heat.imshow(
         counts.T,
         origin="lower",
-        extent=[xe[0], xe[-1], ye[0], ye[-1]],
+        extent=(xe[0], xe[-1], ye[0], ye[-1]),
         cmap="viridis",
         interpolation="nearest",
     )
@@ -123,7 +142,7 @@ def plot_repertoire(
     heat.set_ylabel("y (m)")
     heat.set_title(f"{len(landed)} landing points, {bins}×{bins} bins")
     heat.legend(loc="upper right", fontsize=8)
-    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    ax3 = _axes_3d(fig, 2)
     for result in examples:
         tool = kinematics.forward(result.arm_positions)["tool_position"]
         ax3.plot(*tool.T, color="red", lw=1.0)
@@ -134,16 +153,16 @@ def plot_repertoire(
 
 
 _OUTCOME_STYLE = {
-    "hit": ("tab:green", "o"),
-    "miss": ("tab:orange", "x"),
-    "ball blocked": ("tab:red", "s"),
+    AttemptOutcome.HIT: ("tab:green", "o"),
+    AttemptOutcome.MISS: ("tab:orange", "x"),
+    AttemptOutcome.BALL_BLOCKED: ("tab:red", "s"),
 }
 
 
 def plot_attempts(
     target: np.ndarray,
     tolerance: float,
-    attempts: list[dict],
+    attempts: list[Attempt],
     path: Path,
     obstacles: tuple[BoxObstacle, ...] = (),
     title: str = "",
@@ -154,7 +173,7 @@ def plot_attempts(
 
     Args:
         target: (2,) m. tolerance: τ, m.
-        attempts: the planner's attempt records (dicts as published on planner/attempts).
+        attempts: the planner's attempts, as `Operator.throw` returns them.
         path: PNG file to write (parent folders are created).
         obstacles: boxes to outline.
         title: figure title.
@@ -167,13 +186,15 @@ def plot_attempts(
         ax.plot(corners[:, 0], corners[:, 1], color="black", linewidth=2)
     ax.plot(0, 0, marker="^", color="black", markersize=10, label="Baxter")
     for attempt in attempts:
-        if attempt.get("predicted") is not None:
-            ax.plot(*attempt["predicted"], ".", color="tab:gray")
-            ax.annotate(str(attempt["number"]), attempt["predicted"], fontsize=8, color="tab:gray")
-        if attempt.get("observed") is not None:
-            color, marker = _OUTCOME_STYLE.get(attempt["outcome"], ("tab:purple", "d"))
-            ax.plot(*attempt["observed"], marker=marker, color=color, linestyle="none")
-            ax.annotate(str(attempt["number"]), attempt["observed"], fontsize=9, color=color)
+        if attempt.predicted is not None:
+            ax.plot(*attempt.predicted, ".", color="tab:gray")
+            x, y = attempt.predicted
+            ax.annotate(str(attempt.number), (x, y), fontsize=8, color="tab:gray")
+        if attempt.observed is not None:
+            color, marker = _OUTCOME_STYLE.get(attempt.outcome, ("tab:purple", "d"))
+            ax.plot(*attempt.observed, marker=marker, color=color, linestyle="none")
+            x, y = attempt.observed
+            ax.annotate(str(attempt.number), (x, y), fontsize=9, color=color)
     for outcome, (color, marker) in _OUTCOME_STYLE.items():
         ax.plot([], [], marker=marker, color=color, linestyle="none", label=f"observed: {outcome}")
     ax.plot([], [], ".", color="tab:gray", label="predicted (forward model)")

@@ -32,7 +32,6 @@ from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 
 logger = logging.getLogger(__name__)
 
-JOINT_STATES_TOPIC = "/robot/joint_states"
 # Every joint Baxter reports on /robot/joint_states (its URDF's movable joints).
 BAXTER_JOINTS = (
     "head_nod",
@@ -96,18 +95,6 @@ class BaxterConfig:
             raise ConfigError("; ".join(problems))
 
 
-def baxter_keys(limb: str) -> dict[str, str]:
-    """The zenoh keys (as zenoh-bridge-ros1 maps them) of the topics the driver uses."""
-    return {
-        "command": ros1.ros1_key(f"/robot/limb/{limb}/joint_command", ros1.JOINT_COMMAND),
-        "timeout": ros1.ros1_key(f"/robot/limb/{limb}/joint_command_timeout", ros1.FLOAT64),
-        "gripper": ros1.ros1_key(
-            f"/robot/end_effector/{limb}_gripper/command", ros1.END_EFFECTOR_COMMAND
-        ),
-        "states": ros1.ros1_key(JOINT_STATES_TOPIC, ros1.JOINT_STATE),
-    }
-
-
 class BaxterDriver(RosArmDriver):
     """Baxter's right arm through zenoh-bridge-ros1 (module docstring).
 
@@ -130,7 +117,7 @@ class BaxterDriver(RosArmDriver):
             self.config.return_speed,
             self.config.startup_timeout_s,
         )
-        self.keys = baxter_keys(self.config.limb)
+        self.keys = ros1.baxter_keys(self.config.limb)
         self._mode = ros1.MODES[self.config.mode]
         self._sequence = 0
 

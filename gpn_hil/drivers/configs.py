@@ -22,7 +22,7 @@ def config_from_dict(cls, data: dict, source: str = "config"):
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
     try:
         return cls(**values)
-    except (TypeError, ConfigError) as exc:
+    except (TypeError, ValueError) as exc:  # ConfigError is a ValueError
         raise ConfigError(f"{source}: {exc}") from exc
 
 

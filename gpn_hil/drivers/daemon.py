@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from gpn_hil.drivers import BACKENDS
+from gpn_hil.drivers import BACKENDS, create_driver
 from gpn_hil.interface.arm import SafetySettings
 from gpn_hil.interface.bus import add_endpoint_arguments, open_session
 from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
@@ -33,12 +33,17 @@ def build_parser() -> argparse.ArgumentParser:
             "zenoh-bridge-ros1; a ros2_control arm through zenoh-bridge-ros2dds."
         ),
     )
-    parser.add_argument("--backend", choices=BACKENDS, default="emulator")
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="emulator",
+        help="; ".join(f"{name}: {backend.summary}" for name, backend in BACKENDS.items()),
+    )
     parser.add_argument(
         "--config", help="JSON file of the backend's settings (see deploy/*.json; defaults if none)"
     )
     parser.add_argument(
-        "--fast", action="store_true", help="simulate faster than real time (emulator)"
+        "--fast", action="store_true", help="emulator: simulate faster than real time"
     )
     parser.add_argument(
         "--watchdog", type=float, default=0.25, help="s of planner silence before holding (0.25)"
@@ -51,45 +56,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def make_driver(backend: str, config_path: str | None, session, fast: bool = False):
-    """The named backend's driver (not yet connected).
-
-    Raises:
-        ConfigError: the config file cannot be used.
-    """
-    from gpn_hil.drivers.configs import ConfigError, load_config
-    from gpn_hil.robot.baxter import BaxterModel
-
-    model = BaxterModel()
-    if backend == "emulator":
-        from gpn_hil.interface import messages
-        from robot_emulator.driver import EmulatorDriver
-
-        if config_path is not None:
-            raise ConfigError("the emulator backend has no config file (use --fast)")
-        ground_truth = session.declare_publisher(messages.GROUND_TRUTH_KEY)
-        return EmulatorDriver(model, not fast, ground_truth.put)
-    if backend == "baxter":
-        from gpn_hil.drivers.baxter import BaxterConfig, BaxterDriver
-
-        return BaxterDriver(model, session, load_config(BaxterConfig, config_path))
-    from gpn_hil.drivers.ros2_control import Ros2ControlConfig, Ros2ControlDriver
-
-    return Ros2ControlDriver(model, session, load_config(Ros2ControlConfig, config_path))
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `gpn-hil-driver`."""
     from gpn_hil.drivers.configs import ConfigError
     from gpn_hil.drivers.server import DriverServer
+    from gpn_hil.robot.baxter import BaxterModel
 
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)
     stop = stop_on_signals()
     settings = SafetySettings(max_start_jump=args.max_start_jump, watchdog_s=args.watchdog)
     with open_session(args.connect, args.listen) as session:
+        overrides = {"realtime": False} if args.fast else {}
         try:
-            driver = make_driver(args.backend, args.config, session, args.fast)
+            driver = create_driver(args.backend, BaxterModel(), session, args.config, **overrides)
         except ConfigError as exc:
             print(f"error: bad driver config: {exc}", file=sys.stderr)
             return 1

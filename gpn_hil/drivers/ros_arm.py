@@ -24,15 +24,19 @@ import logging
 import threading
 import time
 from abc import abstractmethod
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gpn_hil.drivers.description import limit_disagreements
 from gpn_hil.drivers.joint_feed import JointFeed
-from gpn_hil.interface.arm import COMPLETED, STOPPED, ArmDriver, ExecutionReport, Monitor
+from gpn_hil.interface.arm import ArmDriver, ExecutionOutcome, ExecutionReport, Monitor
 from gpn_hil.motion.retiming import RetimingRefusedError, move_to
 from gpn_hil.motion.trajectory import JointTrajectory
 from gpn_hil.robot.baxter import BaxterModel
+
+if TYPE_CHECKING:
+    import zenoh
 
 logger = logging.getLogger(__name__)
 
@@ -58,7 +62,7 @@ class RosArmDriver(ArmDriver):
     def __init__(
         self,
         model: BaxterModel,
-        session,
+        session: zenoh.Session,
         feed: JointFeed,
         loop_hz: float,
         return_speed: float,
@@ -106,8 +110,9 @@ class RosArmDriver(ArmDriver):
         self._declare()
         fault = self.feed.wait(self.startup_timeout_s)
         if fault is not None:
-            names = fault.startswith("unexpected joint names")
-            raise (RobotDisagreesError if names else ConnectionError)(f"{self.backend}: {fault}")
+            disagrees = fault.startswith("unexpected joint names")
+            error = RobotDisagreesError if disagrees else ConnectionError
+            raise error(f"{self.backend}: {fault}")
         urdf = self._description()
         if urdf is not None:
             problems = limit_disagreements(
@@ -144,10 +149,10 @@ class RosArmDriver(ArmDriver):
     ) -> ExecutionReport:
         self._stop.clear()
         report = self._run(trajectory, release_time, monitor)
-        if report.outcome != COMPLETED:
+        if report.outcome != ExecutionOutcome.COMPLETED:
             return report
         home = self.home(monitor)
-        if home.outcome != COMPLETED:
+        if home.outcome != ExecutionOutcome.COMPLETED:
             return ExecutionReport(
                 home.outcome, f"driving home: {home.reason}", report.release_time
             )
@@ -158,18 +163,18 @@ class RosArmDriver(ArmDriver):
         self._stop.clear()
         fault = self.feed.fault()
         if fault is not None:  # where the arm is, is not known
-            return ExecutionReport(STOPPED, f"robot fault: {fault}")
+            return ExecutionReport(ExecutionOutcome.STOPPED, f"robot fault: {fault}")
         _, q, _ = self.feed.latest()
         if np.abs(q - self.model.start_pose).max() > AT_START_RAD / 2:
             try:
                 move = move_to(self.model, q, self.model.start_pose, self.period, self.return_speed)
             except RetimingRefusedError as exc:
-                return ExecutionReport(STOPPED, f"no move home: {exc}")
+                return ExecutionReport(ExecutionOutcome.STOPPED, f"no move home: {exc}")
             report = self._run(move, None, monitor)
-            if report.outcome != COMPLETED:
+            if report.outcome != ExecutionOutcome.COMPLETED:
                 return report
         self._gripper(False)
-        return ExecutionReport(COMPLETED)
+        return ExecutionReport(ExecutionOutcome.COMPLETED)
 
     def _run(
         self, trajectory: JointTrajectory, release_time: float | None, monitor: Monitor
@@ -177,7 +182,7 @@ class RosArmDriver(ArmDriver):
         """Execute one trajectory against the monitor (see the module docstring)."""
         fault = self.feed.fault()
         if fault is not None:
-            return ExecutionReport(STOPPED, f"robot fault: {fault}")
+            return ExecutionReport(ExecutionOutcome.STOPPED, f"robot fault: {fault}")
         origin = self._begin(trajectory)
         released: float | None = None
         tick = 0
@@ -186,11 +191,11 @@ class RosArmDriver(ArmDriver):
             fault = self.feed.fault()
             if fault is not None:
                 logger.error("robot fault mid-trajectory, nothing more is sent: %s", fault)
-                return ExecutionReport(STOPPED, f"robot fault: {fault}", released)
+                return ExecutionReport(ExecutionOutcome.STOPPED, f"robot fault: {fault}", released)
             _, q, qd = self.feed.latest()
             if self._stop.is_set() or not monitor(max(t, 0.0), q, qd):
                 self._hold(q)
-                return ExecutionReport(STOPPED, "stopped", released)
+                return ExecutionReport(ExecutionOutcome.STOPPED, "stopped", released)
             if t > trajectory.duration:
                 break
             if t >= 0:
@@ -209,7 +214,7 @@ class RosArmDriver(ArmDriver):
             if delay > 0:
                 time.sleep(delay)
         self._hold(trajectory.positions[-1])
-        return ExecutionReport(COMPLETED, "", released)
+        return ExecutionReport(ExecutionOutcome.COMPLETED, "", released)
 
     def close(self) -> None:
         for entity in self._declared:

@@ -24,22 +24,23 @@ import logging
 import queue
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import (
-    ESTOP,
-    EXECUTING,
-    FAULT,
-    IDLE,
-    STOPPED,
     ArmDriver,
     CommandRejectedError,
+    DriverState,
+    ExecutionOutcome,
     SafetySettings,
     joint_state_msg,
     validate_throw,
 )
+
+if TYPE_CHECKING:
+    import zenoh
 
 logger = logging.getLogger(__name__)
 
@@ -57,7 +58,7 @@ class DriverServer:
     def __init__(
         self,
         driver: ArmDriver,
-        session,
+        session: zenoh.Session,
         settings: SafetySettings | None = None,
         state_hz: float = 100.0,
     ) -> None:
@@ -65,7 +66,7 @@ class DriverServer:
         self.session = session
         self.settings = settings or SafetySettings()
         self.state_period = 1.0 / state_hz
-        self.state = IDLE
+        self.state = DriverState.IDLE
         self.reason = ""
         self.throw_id = 0
         self.rejected = 0
@@ -107,11 +108,11 @@ class DriverServer:
             self._estop.set()
             self._stop_reason = "e-stop"
             self.driver.stop()
-            self._set(ESTOP, "e-stop engaged")
+            self._set(DriverState.ESTOP, "e-stop engaged")
             logger.warning("e-stop engaged")
-        elif self.state == ESTOP:
+        elif self.state == DriverState.ESTOP:
             self._estop.clear()
-            self._set(IDLE, "e-stop cleared")
+            self._set(DriverState.IDLE, "e-stop cleared")
             logger.warning("e-stop cleared")
 
     def _on_heartbeat(self, sample) -> None:
@@ -124,7 +125,7 @@ class DriverServer:
 
     # -- state and status ---------------------------------------------------------------------
 
-    def _set(self, state: str, reason: str = "") -> None:
+    def _set(self, state: DriverState, reason: str = "") -> None:
         with self._lock:
             self.state, self.reason = state, reason
         self.publish_status()
@@ -151,11 +152,11 @@ class DriverServer:
     def _publish_status_periodically(self) -> None:
         while self._running.is_set():
             fault = self.driver.fault()
-            if fault and self.state != FAULT:
+            if fault and self.state != DriverState.FAULT:
                 self.driver.stop()
-                self._set(FAULT, fault)
-            elif not fault and self.state == FAULT:
-                self._set(IDLE, "fault cleared")
+                self._set(DriverState.FAULT, fault)
+            elif not fault and self.state == DriverState.FAULT:
+                self._set(DriverState.IDLE, "fault cleared")
             else:
                 self.publish_status()
             time.sleep(0.1)
@@ -194,7 +195,7 @@ class DriverServer:
     def _handle_obstacles(self, payload: bytes) -> None:
         from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
 
-        if self.state == EXECUTING:
+        if self.state == DriverState.EXECUTING:
             self._refuse("obstacle map refused: a throw is executing")
             return
         try:
@@ -215,17 +216,17 @@ class DriverServer:
         except messages.MessageError as exc:
             self._refuse(f"bad home command: {exc}")
             return
-        if self.state != IDLE:
+        if self.state != DriverState.IDLE:
             self._refuse(f"home refused: the driver is {self.state} ({self.reason})")
             return
-        self._set(EXECUTING, "driving to the start pose")
+        self._set(DriverState.EXECUTING, "driving to the start pose")
         # Only the e-stop can stop a homing move: no planner sends heartbeats for it.
         report = self.driver.home(lambda t, q, qd: not self._estop.is_set())
         logger.info("home: %s %s", report.outcome, report.reason)
         if self._estop.is_set():
-            self._set(ESTOP, "e-stop engaged")
+            self._set(DriverState.ESTOP, "e-stop engaged")
         else:
-            self._set(IDLE, f"home: {report.outcome} {report.reason}".strip())
+            self._set(DriverState.IDLE, f"home: {report.outcome} {report.reason}".strip())
 
     def _handle_throw(self, payload: bytes) -> None:
         try:
@@ -233,7 +234,7 @@ class DriverServer:
         except messages.MessageError as exc:
             self._refuse(f"bad throw command: {exc}")
             return
-        if self.state != IDLE:
+        if self.state != DriverState.IDLE:
             self._refuse(
                 f"throw {msg.throw_id} refused: the driver is {self.state} ({self.reason})"
             )
@@ -248,10 +249,10 @@ class DriverServer:
             self.throw_id = msg.throw_id
         self._stop_reason = ""
         self._last_heartbeat = time.monotonic()
-        self._set(EXECUTING, "")
+        self._set(DriverState.EXECUTING, "")
         report = self.driver.execute(msg.throw_id, trajectory, release, self._monitor)
-        if report.outcome == STOPPED and self._stop_reason:
-            report = type(report)(STOPPED, self._stop_reason, report.release_time)
+        if report.outcome == ExecutionOutcome.STOPPED and self._stop_reason:
+            report = type(report)(ExecutionOutcome.STOPPED, self._stop_reason, report.release_time)
         result = messages.message_type("gpn_hil_msgs/msg/ExecutionResult")(
             header=messages.header(time.time(), "base"),
             throw_id=msg.throw_id,
@@ -262,9 +263,9 @@ class DriverServer:
         self._results.put(messages.encode(result))
         logger.info("throw %d: %s %s", msg.throw_id, report.outcome, report.reason)
         if self._estop.is_set():
-            self._set(ESTOP, "e-stop engaged")
+            self._set(DriverState.ESTOP, "e-stop engaged")
         else:
-            self._set(IDLE, report.reason)
+            self._set(DriverState.IDLE, report.reason)
 
     def _monitor(self, t: float, q: np.ndarray, qd: np.ndarray) -> bool:
         if self._estop.is_set():
@@ -285,7 +286,7 @@ class DriverServer:
             except Exception:  # a bug must not take the driver down; the arm holds
                 logger.exception("internal error; holding the arm and going on")
                 self.driver.stop()
-                self._set(IDLE, "internal error (see the driver's log)")
+                self._set(DriverState.IDLE, "internal error (see the driver's log)")
 
     def close(self) -> None:
         self._running.clear()

@@ -15,6 +15,7 @@ retry-until-hit loop (`retry`) is given the same target and wall, with 10 attemp
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict
 
 import matplotlib
@@ -28,19 +29,13 @@ from gpn_hil.experiments.execution import Outcomes
 from gpn_hil.experiments.protocols import PROTOCOLS, RAW
 from gpn_hil.experiments.report import Claim, save_figure
 from gpn_hil.experiments.wall import place_wall
+from gpn_hil.interface.requests import AttemptOutcome
 from gpn_hil.learning.episodes import BALL_WAYPOINTS
 from gpn_hil.motion.obstacles import (
     BoxObstacle,
     robot_keep_out,
 )
-from gpn_hil.planning.planner import (
-    BLOCKED,
-    HIT,
-    MISS,
-    ROBOT_COLLISION,
-    CandidatePlanner,
-    RetryLoop,
-)
+from gpn_hil.planning.planner import CandidatePlanner, Execution, RetryLoop
 
 MIN_REPERTOIRE_THROWS = 10
 WALLS_PER_TARGET = 12
@@ -80,7 +75,12 @@ def find_setup(ctx: Context) -> tuple[np.ndarray, BoxObstacle, np.ndarray] | Non
     return None
 
 
-def _executed(ctx: Context, stage: str, extra, policies_fn) -> Outcomes | None:
+def _executed(
+    ctx: Context,
+    stage: str,
+    extra: object,
+    policies_fn: Callable[[], tuple[np.ndarray, tuple[BoxObstacle, ...]]],
+) -> Outcomes | None:
     def compute() -> dict[str, np.ndarray]:
         policies, obstacles = policies_fn()
         if not len(policies):
@@ -110,6 +110,7 @@ def run(ctx: Context) -> dict:
     obstacles = (wall,)
     key = [target.tolist(), wall.center]
     repertoire = _executed(ctx, "blocked-qd", key, lambda: (ctx.policies[near], obstacles))
+    assert repertoire is not None  # `near` holds at least MIN_REPERTOIRE_THROWS throws
     errors = repertoire.errors(np.broadcast_to(target, repertoire.landing.shape))
     qd_hits = int((repertoire.clean & (errors <= s.blocked_tau)).sum())
     results: dict = {
@@ -151,7 +152,7 @@ def run(ctx: Context) -> dict:
         summary, outcomes, waypoints = retry(ctx, method, target, wall)
         label = f"{method}, live retry loop"
         results["methods"][label] = summary
-        hits = outcomes == HIT
+        hits = outcomes == AttemptOutcome.HIT
         flights[label] = (waypoints[hits], hits[hits])
     results["figures"] = [figure(ctx, target, wall, repertoire, flights)]
     results["claims"] = [c.to_dict() for c in claims(ctx, results)]
@@ -173,15 +174,15 @@ def retry(
     def compute() -> dict[str, np.ndarray]:
         flights: list[np.ndarray] = []
 
-        def execute(number: int, plan) -> tuple[int, str, np.ndarray | None, str]:
+        def execute(number: int, plan) -> Execution:
             out = ctx.executor.execute(plan.throw.policy[None], (wall,))
             flights.append(out.waypoints[0])
             kinds = str(out.contacts[0]).split(";")
             if any(k.startswith("robot-") for k in kinds):
-                return number, ROBOT_COLLISION, None, str(out.contacts[0])
+                return number, AttemptOutcome.ROBOT_COLLISION, None, str(out.contacts[0])
             if not out.clean[0]:
-                return number, BLOCKED, None, str(out.contacts[0])
-            return number, MISS, out.landing[0], ""
+                return number, AttemptOutcome.BALL_BLOCKED, None, str(out.contacts[0])
+            return number, AttemptOutcome.MISS, out.landing[0], ""
 
         loop = RetryLoop(
             CandidatePlanner(ctx.samplers[method], ctx.model, candidates=s.pool),
@@ -204,10 +205,10 @@ def retry(
     key = ctx.key("pool", "seed", "blocked_tau", extra=[target.tolist(), wall.center, method])
     arrays = ctx.cached(f"blocked-retry-{method}", key, compute)
     outcomes = arrays["outcomes"]
-    hit = np.flatnonzero(outcomes == HIT)
+    hit = np.flatnonzero(outcomes == AttemptOutcome.HIT)
     summary = {
         "thrown": len(outcomes),
-        "avoided": int(np.isin(outcomes, (HIT, MISS)).sum()),
+        "avoided": int(np.isin(outcomes, (AttemptOutcome.HIT, AttemptOutcome.MISS)).sum()),
         "hits": len(hit),
         "hit_attempt": int(hit[0]) + 1 if len(hit) else None,
         "outcomes": outcomes.tolist(),
@@ -256,7 +257,9 @@ def _median_error(data: dict) -> float:
     return float(np.median(errors)) if errors else float("nan")
 
 
-def figure(ctx, target, wall: BoxObstacle, repertoire: Outcomes, flights: dict) -> str:
+def figure(
+    ctx: Context, target: np.ndarray, wall: BoxObstacle, repertoire: Outcomes, flights: dict
+) -> str:
     """Fig. 6: flights that cleared the wall (the hits bold), top and side views."""
     direction = target / np.linalg.norm(target)
     fig, (top, side) = plt.subplots(1, 2, figsize=(11, 4.5))

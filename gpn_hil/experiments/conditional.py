@@ -9,6 +9,8 @@ with QD's. The QD-with-noise sweep (Fig. 3 bottom) adds Gaussian noise to the lo
 
 from __future__ import annotations
 
+from typing import Any
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -33,7 +35,9 @@ def per_target(ctx: Context, pool: Pool, chosen: np.ndarray) -> dict[str, list[f
     waypoints = out.waypoints.reshape(t_count, p_count, *out.waypoints.shape[1:])
     executable = pool.checks.executable.reshape(t_count, p_count)
     free = pool.checks.free.reshape(t_count, p_count)
-    rows = {name: [] for name in (*MEASURES, "collision_free_share", "chosen", "landed")}
+    rows: dict[str, list[float]] = {
+        name: [] for name in (*MEASURES, "collision_free_share", "chosen", "landed")
+    }
     for t in range(t_count):
         sel = chosen[t]
         rmse = metrics.rmse(errors[t, sel])
@@ -77,12 +81,14 @@ def noise_sweep(ctx: Context) -> list[dict]:
     sweep = []
     for i, sigma in enumerate(ctx.settings.noise_levels):
         lookup = RepertoireLookup(ctx.policies, ctx.landing, ctx.model, noise=sigma)
+
+        def draw(lookup: RepertoireLookup = lookup, i: int = i) -> np.ndarray:
+            return lookup.sample(
+                ctx.targets, ctx.settings.throws, seed=ctx.settings.seed + i
+            ).policies
+
         pool = ctx.executed_pool(
-            f"noise-{i}",
-            ctx.key("grid", "throws", "seed", extra=["noise", sigma]),
-            lambda lookup=lookup, i=i: (
-                lookup.sample(ctx.targets, ctx.settings.throws, seed=ctx.settings.seed + i).policies
-            ),
+            f"noise-{i}", ctx.key("grid", "throws", "seed", extra=["noise", sigma]), draw
         )
         rows = per_target(ctx, pool, choose(ctx, pool, RAW))
         sweep.append({"sigma": sigma, **summary(rows), "per_target": rows})
@@ -99,7 +105,7 @@ def run(ctx: Context) -> dict:
     """Experiment 1; the numbers, the claims and the figures."""
     results: dict = {"targets": ctx.targets.tolist(), "protocols": {}}
     for protocol in PROTOCOLS:
-        methods = {}
+        methods: dict[str, dict[str, Any]] = {}
         for method in POOL_METHODS:
             pool = ctx.pool(method)
             rows = per_target(ctx, pool, choose(ctx, pool, protocol))

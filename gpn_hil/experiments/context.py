@@ -24,7 +24,8 @@ from gpn_hil.experiments.settings import ExperimentSettings
 from gpn_hil.files import sha256_of
 from gpn_hil.learning.baselines import ConditionalKDE, RepertoireLookup
 from gpn_hil.learning.episodes import save_npz
-from gpn_hil.learning.generative.base import LandingArea, load_sampler
+from gpn_hil.learning.generative import load_sampler
+from gpn_hil.learning.generative.base import LandingArea, PolicySampler
 from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_cells, robot_keep_out
 from gpn_hil.robot.baxter import BaxterModel
 
@@ -108,7 +109,7 @@ class Context:
         with np.load(self.repertoire) as data:
             self.policies, self.landing = data["policies"], data["landing"]
         self.targets = target_grid(self.landing, self.settings.grid)
-        self.samplers = {
+        self.samplers: dict[str, RepertoireLookup | ConditionalKDE | PolicySampler] = {
             "QD": RepertoireLookup(self.policies, self.landing, self.model),
             "GPN": load_sampler(self.gpn),
             "flow": load_sampler(self.flow),

@@ -13,20 +13,23 @@ Reusing one execution across many obstacle maps (Experiment 2) is exact up to th
 contact: an obstacle changes nothing before something touches it. So a throw executed once
 without obstacles fails on a map if and only if its executed arm (python-fcl on the measured
 joint states) or its flight (the emulator's own ball positions, sphere against box) touches a
-blocked cell. `tests/test_experiments.py` checks that against re-simulating with the map.
+blocked cell. `tests/experiments/test_experiments.py` checks that against re-simulating with
+the map.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from typing import Any, ClassVar, Self
 
 import numpy as np
 from tqdm import tqdm
 
 from gpn_hil.learning.collect import ball_waypoints
 from gpn_hil.learning.episodes import BALL_WAYPOINTS
-from gpn_hil.motion.collision import BALL, CollisionChecker
+from gpn_hil.motion.collision import BALL, CollisionChecker, CollisionReport
 from gpn_hil.motion.obstacles import BoxObstacle
 from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
 from gpn_hil.motion.trajectory import JointTrajectory
@@ -39,15 +42,18 @@ _CHUNK = 8
 class _Rows:
     """Dataclasses of arrays with one row per throw: saved to and read from flat npz arrays."""
 
+    # Set by @dataclass on each subclass; declared so that `fields` accepts this mixin.
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+
     def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
         return {f"{prefix}{f.name}": getattr(self, f.name) for f in fields(self)}
 
     @classmethod
-    def from_arrays(cls, arrays, prefix: str):
+    def from_arrays(cls, arrays: Mapping[str, Any], prefix: str) -> Self:
         return cls(**{f.name: np.asarray(arrays[f"{prefix}{f.name}"]) for f in fields(cls)})
 
     @classmethod
-    def concatenate(cls, parts: list):
+    def concatenate(cls, parts: list[Self]) -> Self:
         """The rows of `parts`, in order."""
         return cls(
             **{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)}
@@ -137,7 +143,7 @@ def _checker(obstacles: tuple[BoxObstacle, ...]) -> CollisionChecker:
     return checkers[obstacles]
 
 
-def _cells_of(report, ball_until: float = np.inf) -> np.ndarray:
+def _cells_of(report: CollisionReport, ball_until: float = np.inf) -> np.ndarray:
     """Cells an fcl report's events touch; ball events only up to `ball_until`, s."""
     touched = np.zeros(len(_worker["cells"]), dtype=bool)
     for event in report.events:
@@ -159,7 +165,9 @@ def _ball_cells(positions: np.ndarray) -> np.ndarray:
 def _check_chunk(task: tuple[np.ndarray, tuple[BoxObstacle, ...]]) -> list[dict]:
     policies, obstacles = task
     throws = _worker["retimer"].retime_many(policies)
-    planned = [t for t in throws if isinstance(t, RetimedThrow)]
+    planned: list[RetimedThrow | tuple[JointTrajectory, float]] = [
+        t for t in throws if isinstance(t, RetimedThrow)
+    ]
     reports = iter(_checker(obstacles).check_many(planned)) if planned else iter(())
     cell_reports = iter(
         _worker["cell_checker"].check_many(planned, stop_at_first=False)

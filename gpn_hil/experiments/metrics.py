@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
+import numpy.typing as npt
 
 
 def rmse(errors: np.ndarray) -> float:
@@ -26,7 +29,7 @@ def diversity(waypoints: np.ndarray) -> float:
     return float(np.sqrt(waypoints.var(axis=0).sum(axis=-1)).mean())
 
 
-def harmonic_mean(rmse_m: np.ndarray, diversity_m: np.ndarray) -> np.ndarray:
+def harmonic_mean(rmse_m: npt.ArrayLike, diversity_m: npt.ArrayLike) -> np.ndarray:
     """Harmonic mean of accuracy (1 − RMSE, floored at 0) and diversity, elementwise.
 
     A target no throw landed at (RMSE NaN) scores 0.
@@ -37,7 +40,7 @@ def harmonic_mean(rmse_m: np.ndarray, diversity_m: np.ndarray) -> np.ndarray:
     return np.where(total > 0, 2 * accuracy * diversity_m / np.maximum(total, 1e-12), 0.0)
 
 
-def successes_proportion(hits: np.ndarray, ks) -> np.ndarray:
+def successes_proportion(hits: np.ndarray, ks: Iterable[int]) -> np.ndarray:
     """SuccessesProportion(k, ·): the share of targets hit at least k times.
 
     Args:

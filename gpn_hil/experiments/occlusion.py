@@ -13,6 +13,8 @@ forward-model landing) whose *planned* arm and predicted flight miss every block
 
 from __future__ import annotations
 
+from typing import Any
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -42,7 +44,7 @@ def _touches(touched: np.ndarray, masks: np.ndarray, shape: tuple[int, int]) -> 
     return (overlap > 0).reshape(*shape, len(masks))
 
 
-def successes(ctx: Context, pool: Pool, protocol: str, masks: np.ndarray) -> dict[str, np.ndarray]:
+def successes(ctx: Context, pool: Pool, protocol: str, masks: np.ndarray) -> dict[str, Any]:
     """Per map: SuccessesProportion(k, τ) (M, K, τ), and what the chosen throws ran into."""
     s = ctx.settings
     shape = pool.shape

@@ -7,8 +7,12 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from gpn_hil.files import write_atomic, write_json
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 TITLES = {
     "1": "Experiment 1: conditional throwing (paper IV.B, Figs. 2–3)",
@@ -37,7 +41,7 @@ class Claim:
         return {"paper": self.paper, "result": self.result, "agrees": self.agrees, "why": self.why}
 
 
-def save_figure(fig, path: Path) -> str:
+def save_figure(fig: Figure, path: Path) -> str:
     """Write a matplotlib figure atomically as PNG; its file name (relative to the report)."""
     import matplotlib.pyplot as plt
 
@@ -47,7 +51,7 @@ def save_figure(fig, path: Path) -> str:
     return Path(path).name
 
 
-def _clean(value):
+def _clean(value: Any) -> Any:
     """JSON-safe: NaN and infinities become None."""
     if isinstance(value, float) and not math.isfinite(value):
         return None

@@ -7,6 +7,7 @@ import os
 import platform
 import time
 from pathlib import Path
+from typing import Any
 
 from gpn_hil.experiments import blocked, conditional, occlusion, wall
 from gpn_hil.experiments.context import Context
@@ -50,7 +51,9 @@ def run_experiments(
         raise ValueError(f"unknown experiment {unknown[0]!r}; choose from {', '.join(MODULES)}")
     out = Path(out)
     results, stage_seconds = _previous(out, settings)
-    ctx = Context(settings, out, progress=progress, **inputs)
+    # Only the input paths (repertoire, gpn, flow) reach Context's fields this way.
+    paths: dict[str, Any] = inputs
+    ctx = Context(settings, out, progress=progress, **paths)
     start = time.perf_counter()
     done = {}
     try:

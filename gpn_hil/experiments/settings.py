@@ -6,6 +6,7 @@ import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
+from typing import Any
 
 
 class SettingsError(ValueError):
@@ -50,9 +51,9 @@ class ExperimentSettings:
     workers: int = 2
 
     @classmethod
-    def quick(cls, **overrides) -> ExperimentSettings:
+    def quick(cls, **overrides: Any) -> ExperimentSettings:
         """A reduced run for the test suite (a 2×2 grid, 4 throws, 20 maps, 1 wall)."""
-        values = dict(
+        values: dict[str, Any] = dict(
             grid=2,
             throws=4,
             pool=8,

@@ -15,6 +15,7 @@ the planner refuses is not executed and counts as a miss of the budget.
 from __future__ import annotations
 
 from dataclasses import asdict
+from typing import Any
 
 import matplotlib
 
@@ -27,7 +28,7 @@ from gpn_hil.experiments.context import Context
 from gpn_hil.experiments.execution import Outcomes
 from gpn_hil.experiments.protocols import PLANNER, PROTOCOLS, RAW
 from gpn_hil.experiments.report import Claim, save_figure
-from gpn_hil.learning.baselines import BayesOptSearch
+from gpn_hil.learning.baselines import BayesOptSearch, RepertoireLookup
 from gpn_hil.learning.generative.base import LandingArea
 from gpn_hil.motion.obstacles import (
     BoxObstacle,
@@ -41,7 +42,12 @@ METHODS = ("QD", "GPN", "flow", "KDE", "BayesOpt")
 MIN_DISTANCE = 1.0  # m: a wall needs room between the robot and the target
 
 
-def place_wall(target: np.ndarray, rng, keep_out, **ranges) -> BoxObstacle | None:
+def place_wall(
+    target: np.ndarray,
+    rng: np.random.Generator,
+    keep_out: tuple[np.ndarray, np.ndarray],
+    **ranges: Any,
+) -> BoxObstacle | None:
     """A random wall between robot and `target` (`wall_between` with `ranges`), or None if it
     would stand on the robot's keep-out."""
     wall = wall_between(target, rng, **ranges)
@@ -74,7 +80,9 @@ def setups(ctx: Context) -> list[tuple[np.ndarray, BoxObstacle]]:
     raise RuntimeError("could not place the walls: the repertoire's landing area is too small")
 
 
-def _throws(ctx: Context, method: str, protocol: str, target, wall, index: int) -> dict:
+def _throws(
+    ctx: Context, method: str, protocol: str, target: np.ndarray, wall: BoxObstacle, index: int
+) -> dict:
     """The method's executed throws at one setup (cached)."""
     s, obstacles = ctx.settings, (wall,)
 
@@ -82,7 +90,7 @@ def _throws(ctx: Context, method: str, protocol: str, target, wall, index: int) 
         if method == "BayesOpt":
             tried: list[Outcomes] = []
 
-            def evaluate(policy: np.ndarray):
+            def evaluate(policy: np.ndarray) -> np.ndarray | None:
                 if protocol == PLANNER:
                     check = ctx.executor.check(policy[None], obstacles)
                     if not (check.executable[0] and check.free[0]):
@@ -91,7 +99,9 @@ def _throws(ctx: Context, method: str, protocol: str, target, wall, index: int) 
                 tried.append(outcome)
                 return outcome.landing[0] if outcome.clean[0] else None
 
-            search = BayesOptSearch(ctx.samplers["QD"], evaluate)
+            lookup = ctx.samplers["QD"]
+            assert isinstance(lookup, RepertoireLookup)
+            search = BayesOptSearch(lookup, evaluate)
             search.sample(target, s.throws, seed=s.seed + index)
             outcomes = tried
         else:

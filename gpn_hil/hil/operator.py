@@ -5,14 +5,15 @@
         operator.place_obstacles(ObstacleMap((wall,)))      # in the (emulated) world
         result = operator.throw([1.0, -0.8], tolerance=0.1, max_attempts=10, on_attempt=print)
 
-`throw` publishes a version-1 request (`gpn_hil.hil.planner_daemon`), streams that request's
-attempts to `on_attempt` as the planner reports them, and returns the planner's result, or a
-result with status "error" if no planner answers within the timeout.
+`throw` publishes a `ThrowRequest` (`gpn_hil.interface.requests`), streams that request's
+`Attempt`s to `on_attempt` as the planner reports them, and returns the planner's
+`RequestResult`, or one with status "error" if no planner answers within the timeout.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import queue
 import time
 import uuid
@@ -21,7 +22,17 @@ from collections.abc import Callable
 import numpy as np
 
 from gpn_hil.interface import messages
+from gpn_hil.interface.requests import (
+    Attempt,
+    AttemptReport,
+    RequestError,
+    RequestResult,
+    RequestStatus,
+    ThrowRequest,
+)
 from gpn_hil.motion.obstacles import ObstacleMap
+
+logger = logging.getLogger(__name__)
 
 
 class Operator:
@@ -45,68 +56,68 @@ class Operator:
 
     def throw(
         self,
-        target,
+        target: tuple[float, float] | list[float] | np.ndarray,
         tolerance: float = 0.1,
         max_attempts: int = 10,
         known_obstacles: ObstacleMap | None = None,
         adapt: bool = True,
-        on_attempt: Callable[[dict], None] = lambda attempt: None,
+        on_attempt: Callable[[Attempt], None] = lambda attempt: None,
         timeout_s: float = 600.0,
         seed: int | None = None,
-    ) -> tuple[dict, list[dict]]:
-        """Request a throw and follow it to the end: (result, attempts)."""
-        request_id = uuid.uuid4().hex[:12]
-        request = {
-            "version": 1,
-            "request_id": request_id,
-            "target": np.asarray(target, float).tolist(),
-            "tolerance": tolerance,
-            "max_attempts": max_attempts,
-            "obstacles": None if known_obstacles is None else known_obstacles.to_dict(),
-            "adapt": adapt,
-            "seed": seed,
-        }
-        self.session.put(messages.REQUESTS_KEY, json.dumps(request).encode())
-        attempts: list[dict] = []
+    ) -> tuple[RequestResult, list[Attempt]]:
+        """Request a throw and follow it to the end: (result, attempts in order)."""
+        x, y = np.asarray(target, float)
+        request = ThrowRequest(
+            uuid.uuid4().hex[:12],
+            (float(x), float(y)),
+            tolerance,
+            max_attempts,
+            known_obstacles,
+            adapt,
+            seed,
+        )
+        self.session.put(messages.REQUESTS_KEY, request.encode())
+        attempts: list[Attempt] = []
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                kind, sample = self._events.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            try:
-                data = json.loads(sample.payload.to_bytes())
-            except ValueError:
-                continue
-            if data.get("request_id") != request_id:
-                continue
-            if kind == "attempt":
-                attempts.append(data)
-                on_attempt(data)
-            else:
-                result = data
-                break
-        else:
-            return {
-                "request_id": request_id,
-                "status": "error",
-                "reason": f"no result from a planner within {timeout_s:.0f} s (is gpn-hil-planner "
-                "up?)",
-            }, attempts
+        result: RequestResult | None = None
+        while result is None and time.monotonic() < deadline:
+            message = self._next(request.request_id, timeout=0.2)
+            if isinstance(message, Attempt):
+                attempts.append(message)
+                on_attempt(message)
+            elif message is not None:
+                result = message
+        if result is None:
+            reason = f"no result from a planner within {timeout_s:.0f} s (is gpn-hil-planner up?)"
+            return RequestResult(request.request_id, RequestStatus.ERROR, reason=reason), attempts
         # Attempts and results travel on different keys, so the result can overtake the last
         # attempts; collect those still on their way.
         late = time.monotonic() + 2.0
-        while len(attempts) < result.get("attempts", 0) and time.monotonic() < late:
-            try:
-                kind, sample = self._events.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            data = json.loads(sample.payload.to_bytes())
-            if kind == "attempt" and data.get("request_id") == request_id:
-                attempts.append(data)
-                on_attempt(data)
-        attempts.sort(key=lambda a: a["number"])
+        while len(attempts) < result.attempts and time.monotonic() < late:
+            message = self._next(request.request_id, timeout=0.1)
+            if isinstance(message, Attempt):
+                attempts.append(message)
+                on_attempt(message)
+        attempts.sort(key=lambda a: a.number)
         return result, attempts
+
+    def _next(self, request_id: str, timeout: float) -> Attempt | RequestResult | None:
+        """The next message for `request_id`, or None (nothing within `timeout`, another
+        request's, or undecodable: logged and dropped)."""
+        try:
+            kind, sample = self._events.get(timeout=timeout)
+        except queue.Empty:
+            return None
+        payload = sample.payload.to_bytes()
+        try:
+            if kind == "attempt":
+                report = AttemptReport.decode(payload)
+                return report.attempt if report.request_id == request_id else None
+            result = RequestResult.decode(payload)
+        except RequestError as exc:
+            logger.warning("dropped a planner message: %s", exc)
+            return None
+        return result if result.request_id == request_id else None
 
     def close(self) -> None:
         for subscriber in self._subscribers:

@@ -16,12 +16,17 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from gpn_hil.interface import messages
+
+if TYPE_CHECKING:
+    import zenoh
 
 
 class Recorder:
@@ -32,12 +37,12 @@ class Recorder:
         path: the .mcap file to write.
     """
 
-    def __init__(self, session, path: str | Path) -> None:
+    def __init__(self, session: zenoh.Session, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._temporary = self.path.with_name(f".{self.path.name}.partial")
         self._file = open(self._temporary, "wb")  # noqa: SIM115 (closed in close())
-        self._writer = Writer(self._file)
+        self._writer: Writer | None = Writer(self._file)  # None once closed
         self._writer.start(profile="ros2", library="gpn-hil")
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
@@ -57,11 +62,13 @@ class Recorder:
                 topic=f"/{key}", message_encoding=encoding, schema_id=schema
             )
         self._subscribers = [
-            session.declare_subscriber(key, lambda s, k=key: self._record(k, s))
-            for key in messages.KEY_TYPES
+            session.declare_subscriber(key, self._recorder(key)) for key in messages.KEY_TYPES
         ]
 
-    def _record(self, key: str, sample) -> None:
+    def _recorder(self, key: str) -> Callable[[zenoh.Sample], None]:
+        return lambda sample: self._record(key, sample)
+
+    def _record(self, key: str, sample: zenoh.Sample) -> None:
         now = time.time_ns()
         with self._lock:
             if self._writer is None:
@@ -76,6 +83,8 @@ class Recorder:
         for subscriber in self._subscribers:
             subscriber.undeclare()
         with self._lock:
+            if self._writer is None:
+                raise RuntimeError(f"the recording to {self.path} is already closed")
             self._writer.finish()
             self._writer = None
             self._file.close()
@@ -83,7 +92,7 @@ class Recorder:
         return self.path
 
 
-def replay(session, path: str | Path, speed: float = 1.0) -> int:
+def replay(session: zenoh.Session, path: str | Path, speed: float = 1.0) -> int:
     """Put every recorded message back on its key, paced as recorded; the count put."""
     if speed <= 0:
         raise ValueError(f"speed must be positive, got {speed}")
@@ -93,7 +102,7 @@ def replay(session, path: str | Path, speed: float = 1.0) -> int:
         start_wall = start_log = None
         for _, channel, message in reader.iter_messages(log_time_order=True):
             key = channel.topic.lstrip("/")
-            if start_log is None:
+            if start_wall is None or start_log is None:
                 start_wall, start_log = time.monotonic(), message.log_time
             delay = start_wall + (message.log_time - start_log) / 1e9 / speed - time.monotonic()
             if delay > 0:

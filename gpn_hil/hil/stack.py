@@ -16,7 +16,10 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+from gpn_hil.drivers import BACKENDS
 
 
 def free_port() -> int:
@@ -30,13 +33,35 @@ class DaemonError(RuntimeError):
     """A daemon that did not come up, or did not exit cleanly; the message has its output."""
 
 
+@dataclass
+class Daemon:
+    """A daemon started by `running`.
+
+    Attributes:
+        process: its process (stdout and stderr together on one text pipe).
+        log: its output lines so far, newline stripped.
+    """
+
+    process: subprocess.Popen[str]
+    log: list[str] = field(default_factory=list)
+
+    @property
+    def returncode(self) -> int | None:
+        """The process's exit status; None while it runs."""
+        return self.process.returncode
+
+    def kill(self) -> None:
+        """SIGKILL the process."""
+        self.process.kill()
+
+
 @contextlib.contextmanager
 def running(
     module: str, *args: str, ready: str = "ready", timeout: float = 60.0, echo: bool = False
-) -> Iterator[subprocess.Popen]:
+) -> Iterator[Daemon]:
     """`python -m module args…` for the duration of the block.
 
-    Yields the process; its output lines so far are in `.log`. Raises `DaemonError` if it exits
+    Yields the `Daemon`; its output lines so far are in `.log`. Raises `DaemonError` if it exits
     or does not print `ready` within `timeout`, or does not exit 0 on SIGINT at the end.
     """
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -47,13 +72,14 @@ def running(
         text=True,
         env=env,
     )
-    process.log = []
+    daemon = Daemon(process)
     seen = threading.Event()
 
     def pump() -> None:
+        assert process.stdout is not None  # stdout=PIPE
         for line in process.stdout:
             line = line.rstrip("\n")
-            process.log.append(line)
+            daemon.log.append(line)
             if echo and "build time" not in line:
                 print(f"[{module}] {line}", flush=True)
             if ready in line:
@@ -66,10 +92,10 @@ def running(
         if process.poll() is not None or time.monotonic() > deadline:
             process.kill()
             reader.join(timeout=5)
-            raise DaemonError(f"{module} did not come up:\n" + "\n".join(process.log))
+            raise DaemonError(f"{module} did not come up:\n" + "\n".join(daemon.log))
         time.sleep(0.05)
     try:
-        yield process
+        yield daemon
     finally:
         if process.poll() is None:
             process.send_signal(signal.SIGINT)
@@ -78,10 +104,10 @@ def running(
             except subprocess.TimeoutExpired as exc:
                 process.kill()
                 process.wait()
-                raise DaemonError(f"{module} ignored SIGINT:\n" + "\n".join(process.log)) from exc
+                raise DaemonError(f"{module} ignored SIGINT:\n" + "\n".join(daemon.log)) from exc
         reader.join(timeout=5)
     if process.returncode not in (0, -signal.SIGINT):
-        raise DaemonError(f"{module} exited {process.returncode}:\n" + "\n".join(process.log))
+        raise DaemonError(f"{module} exited {process.returncode}:\n" + "\n".join(daemon.log))
 
 
 @contextlib.contextmanager
@@ -94,17 +120,22 @@ def local_stack(
 ) -> Iterator[str]:
     """Router, arm driver, tracker and planner on one loopback endpoint.
 
-    With a real-arm `backend` ('baxter', 'ros2_control') the driver talks to the pybullet
-    Baxter impersonating that robot on its wire protocol (`robot_emulator.wire_robots`), in
-    real time. Yields the endpoint clients connect to.
+    With a real-arm `backend` (one of `gpn_hil.drivers.BACKENDS` with a wire robot) the driver
+    talks to the pybullet Baxter impersonating that robot on its wire protocol
+    (`robot_emulator.wire_robots`), in real time. Yields the endpoint clients connect to.
+
+    Raises:
+        ValueError: an unknown backend.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
     endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
     connect = ["--connect", endpoint]
     driver_args = [*connect, "-v", "--backend", backend, *(["--fast"] if fast else [])]
     planner_args = [*connect, "-v", *(["--model", model] if model else [])]
     with contextlib.ExitStack() as stack:
         stack.enter_context(running("gpn_hil.interface.router", "--listen", endpoint, echo=echo))
-        if backend != "emulator":
+        if BACKENDS[backend].wire_robot:
             stack.enter_context(
                 running("robot_emulator.wire_robots", "--robot", backend, *connect, echo=echo)
             )
@@ -114,7 +145,7 @@ def local_stack(
         yield endpoint
 
 
-def wait_for(condition, timeout: float = 20.0, every: float = 0.05) -> bool:
+def wait_for(condition: Callable[[], object], timeout: float = 20.0, every: float = 0.05) -> bool:
     """Poll `condition()` until it is true or `timeout` passes; its last value."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

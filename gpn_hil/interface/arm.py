@@ -25,6 +25,7 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -33,8 +34,25 @@ from gpn_hil.motion.trajectory import JointTrajectory
 from gpn_hil.robot.baxter import BaxterModel, JointLimits
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 
-IDLE, EXECUTING, FAULT, ESTOP = "idle", "executing", "fault", "estop"
-COMPLETED, STOPPED, COLLISION = "completed", "stopped", "collision"
+
+class DriverState(StrEnum):
+    """What a driver reports on robot/status: idle (ready for a throw), executing, fault (the
+    robot is unreachable or reports nonsense; nothing is sent), estop (engaged)."""
+
+    IDLE = "idle"
+    EXECUTING = "executing"
+    FAULT = "fault"
+    ESTOP = "estop"
+
+
+class ExecutionOutcome(StrEnum):
+    """How an execution ended: completed, stopped (watchdog, e-stop, fault) or collision."""
+
+    COMPLETED = "completed"
+    STOPPED = "stopped"
+    COLLISION = "collision"
+
+
 # monitor(t, q, qd) -> keep going? Called by a backend at its control rate during a throw.
 Monitor = Callable[[float, np.ndarray, np.ndarray], bool]
 
@@ -64,7 +82,7 @@ class ExecutionReport:
     """How a throw ended on the arm.
 
     Attributes:
-        outcome: COMPLETED, STOPPED (watchdog, e-stop) or COLLISION.
+        outcome: how it ended.
         reason: what stopped it or what it hit ('' if it completed cleanly).
         release_time: s after the start the gripper opened, or None if it never did.
     """
@@ -112,7 +130,7 @@ class ArmDriver(ABC):
     def home(self, monitor: Monitor) -> ExecutionReport:
         """Drive to the start pose, asking `monitor` at the control rate; a backend whose arm
         is always back at the start pose after a throw (the emulator) has nothing to do."""
-        return ExecutionReport(COMPLETED)
+        return ExecutionReport(ExecutionOutcome.COMPLETED)
 
     def set_obstacles(self, boxes: tuple) -> bool:
         """Place obstacles in the arm's world; False if the backend has no world to place

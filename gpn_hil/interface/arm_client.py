@@ -16,7 +16,7 @@ import threading
 import time
 
 from gpn_hil.interface import messages
-from gpn_hil.interface.arm import throw_command
+from gpn_hil.interface.arm import DriverState, throw_command
 from gpn_hil.motion.trajectory import JointTrajectory
 
 HEARTBEAT_PERIOD = 0.05
@@ -84,7 +84,7 @@ class ArmClient:
         status, silent = self.status()
         if status is None or silent > 2 * self.silence_s:
             raise DriverLostError(f"no driver status for {silent:.1f} s")
-        if status.state != "idle":
+        if status.state != DriverState.IDLE:
             raise CommandRefusedError(f"the driver is {status.state}: {status.reason}")
         self._throws.put(messages.encode(throw_command(throw_id, trajectory, release_time)))
         deadline = time.monotonic() + trajectory.duration + 5.0

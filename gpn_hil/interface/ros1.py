@@ -11,7 +11,7 @@ robot in `robot_emulator.wire_robots` talks to the drivers the same way.
 
 Types come from rosbags' ROS 1 Noetic store; Baxter's (`baxter_core_msgs`) are defined as .msg
 text in `gpn_hil/interface/msg/baxter_core_msgs/`. Their md5 sums match the robot's own packages
-(`tests/test_ros_wire.py`), which is what the bridge and the robot check.
+(`tests/drivers/test_real_arm_drivers.py`), which is what the bridge and the robot check.
 
     key = ros1_key("/robot/joint_states", "sensor_msgs/msg/JointState")
     payload = encode(message)
@@ -95,3 +95,18 @@ def header(time: float, frame_id: str = "", seq: int = 0):
         sec=int(whole), nanosec=min(round((time - whole) * 1e9), 999_999_999)
     )
     return message_type("std_msgs/msg/Header")(seq=seq, stamp=stamp, frame_id=frame_id)
+
+
+BAXTER_JOINT_STATES_TOPIC = "/robot/joint_states"
+
+
+def baxter_keys(limb: str) -> dict[str, str]:
+    """The zenoh keys (as zenoh-bridge-ros1 maps them) of the Baxter topics the stack uses:
+    "command" (JointCommand), "timeout" (Float64), "gripper" (EndEffectorCommand) and "states"
+    (JointState), for `limb` "right" or "left"."""
+    return {
+        "command": ros1_key(f"/robot/limb/{limb}/joint_command", JOINT_COMMAND),
+        "timeout": ros1_key(f"/robot/limb/{limb}/joint_command_timeout", FLOAT64),
+        "gripper": ros1_key(f"/robot/end_effector/{limb}_gripper/command", END_EFFECTOR_COMMAND),
+        "states": ros1_key(BAXTER_JOINT_STATES_TOPIC, JOINT_STATE),
+    }

@@ -16,7 +16,10 @@ the repertoire's landing area, like the generative models.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+import numpy.typing as npt
 
 from gpn_hil.learning.generative.base import LandingArea, Normalizer, Samples, checked_conditions
 from gpn_hil.robot.baxter import BaxterModel
@@ -37,13 +40,17 @@ class _RepertoireSampler:
         """(M,) whether each (M, 2) condition lies outside the repertoire's landing area."""
         return self.area.outside(np.atleast_2d(conditions))
 
-    def _perturbed(self, policies: np.ndarray, sigma: np.ndarray, rng) -> np.ndarray:
+    def _perturbed(
+        self, policies: np.ndarray, sigma: float | np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
         unit = self.normalizer.policy_to_unit(policies)
         return self.normalizer.policy_from_unit(
             np.clip(unit + rng.normal(size=unit.shape) * sigma, -1, 1)
         )
 
-    def _samples(self, conditions: np.ndarray, policies: np.ndarray, landing=None) -> Samples:
+    def _samples(
+        self, conditions: np.ndarray, policies: np.ndarray, landing: npt.ArrayLike | None = None
+    ) -> Samples:
         m, n = policies.shape[:2]
         if landing is None:
             landing = self.forward.predict(policies.reshape(-1, 15), validate=False).landing
@@ -61,13 +68,15 @@ class RepertoireLookup(_RepertoireSampler):
         noise: σ of the Gaussian noise, as a share of the normalised policy range (0: none).
     """
 
-    def __init__(self, policies, landing, model: BaxterModel, noise: float = 0.0) -> None:
+    def __init__(
+        self, policies: np.ndarray, landing: np.ndarray, model: BaxterModel, noise: float = 0.0
+    ) -> None:
         super().__init__(policies, landing, model)
         if noise < 0:
             raise ValueError(f"noise must be ≥ 0, got {noise}")
         self.noise = noise
 
-    def sample(self, conditions, n: int, seed: int | None = None) -> Samples:
+    def sample(self, conditions: npt.ArrayLike, n: int, seed: int | None = None) -> Samples:
         """The n nearest throws per condition (perturbed by `noise`)."""
         conditions = checked_conditions(conditions, n)
         if n > len(self.policies):
@@ -94,8 +103,8 @@ class ConditionalKDE(_RepertoireSampler):
 
     def __init__(
         self,
-        policies,
-        landing,
+        policies: np.ndarray,
+        landing: np.ndarray,
         model: BaxterModel,
         condition_bandwidth: float = 0.05,
         bandwidth_scale: float = 1.0,
@@ -110,7 +119,7 @@ class ConditionalKDE(_RepertoireSampler):
         # Scott's rule for the 15-D policy kernel, scaled.
         self.policy_bandwidth = bandwidth_scale * unit.std(axis=0) * len(unit) ** (-1 / (15 + 4))
 
-    def sample(self, conditions, n: int, seed: int | None = None) -> Samples:
+    def sample(self, conditions: npt.ArrayLike, n: int, seed: int | None = None) -> Samples:
         """n draws per condition."""
         conditions = checked_conditions(conditions, n)
         rng = np.random.default_rng(seed)
@@ -141,7 +150,12 @@ class BayesOptSearch:
             cm; 0.4 → 0.3 cm) and did worse on 2, where the QD throw was already within 6 mm.
     """
 
-    def __init__(self, lookup: RepertoireLookup, evaluate, box: float = 0.02) -> None:
+    def __init__(
+        self,
+        lookup: RepertoireLookup,
+        evaluate: Callable[[np.ndarray], npt.ArrayLike | None],
+        box: float = 0.02,
+    ) -> None:
         if not 0 < box <= 1:
             raise ValueError(f"box must be in (0, 1], got {box}")
         self.lookup, self.evaluate, self.box = lookup, evaluate, box
@@ -149,7 +163,7 @@ class BayesOptSearch:
     def is_extrapolation(self, conditions: np.ndarray) -> np.ndarray:
         return self.lookup.is_extrapolation(conditions)
 
-    def sample(self, conditions, n: int = 10, seed: int | None = None) -> Samples:
+    def sample(self, conditions: npt.ArrayLike, n: int = 10, seed: int | None = None) -> Samples:
         """n trials per condition (the budget), in the order they were tried."""
         from bayes_opt import BayesianOptimization, acquisition
 
@@ -170,7 +184,7 @@ class BayesOptSearch:
                 verbose=0,
                 allow_duplicate_points=True,
             )
-            trial = {f"p{i}": float(v) for i, v in enumerate(start)}
+            trial: dict[str, float | np.ndarray] = {f"p{i}": float(v) for i, v in enumerate(start)}
             policies, landings = [], []
             for _ in range(n):
                 unit = np.array([trial[f"p{i}"] for i in range(15)])

@@ -15,6 +15,7 @@ import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -32,6 +33,9 @@ from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
 from gpn_hil.provenance import code_version
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.policy import sample_valid_policies
+
+if TYPE_CHECKING:
+    from robot_emulator.world import BaxterEmulator, ThrowResult
 
 logger = logging.getLogger(__name__)
 
@@ -120,11 +124,12 @@ def _resample(times: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
     return np.column_stack([np.interp(grid, times, values[:, j]) for j in range(values.shape[1])])
 
 
-def ball_waypoints(result) -> np.ndarray:
+def ball_waypoints(result: ThrowResult) -> np.ndarray:
     """(32, 3) the ball's flight from release to touchdown (or its last sample), equally spaced
     in time: the waypoints of the paper's diversity measure."""
     ball_t, ball_p = result.ball_times, result.ball_positions
     if result.landing_point is not None:  # end the flight at touchdown
+        assert result.landing_time is not None  # set together with landing_point
         ball_t = np.append(ball_t[ball_t < result.landing_time], result.landing_time)
         end = np.array([*result.landing_point, result.ball_positions[-1, 2]])
         ball_p = np.vstack([ball_p[: len(ball_t) - 1], end])
@@ -250,7 +255,9 @@ def export_repertoire(dataset: str | Path, path: str | Path) -> Path:
     return path
 
 
-def clean_throws(emulator, policies: np.ndarray, count: int, seed: int = 0) -> list:
+def clean_throws(
+    emulator: BaxterEmulator, policies: np.ndarray, count: int, seed: int = 0
+) -> list[tuple[RetimedThrow, ThrowResult]]:
     """`count` of `policies`, in a seeded random order, that retime and, executed in `emulator`,
     touch nothing but the floor: [(RetimedThrow, ThrowResult), ...].
 

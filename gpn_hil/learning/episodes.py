@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,7 +57,9 @@ class DatasetError(RuntimeError):
 
 def save_npz(path: Path, **arrays: np.ndarray) -> str:
     """Atomically write a compressed npz; returns its SHA-256."""
-    write_atomic(path, lambda handle: np.savez_compressed(handle, **arrays))
+    # Typed as Any: numpy's stub would match a key named allow_pickle against its bool flag.
+    named: dict[str, Any] = arrays
+    write_atomic(path, lambda handle: np.savez_compressed(handle, **named))
     return sha256_of(path)
 
 

@@ -135,7 +135,7 @@ class ThrowEvaluator:
         throws = [t if isinstance(t, RetimedThrow) else None for t in retimed]
         valid = np.zeros(len(policies), dtype=bool)
         executable = [i for i, t in enumerate(throws) if t is not None]
-        reports = self.checker.check_many([throws[i] for i in executable])
+        reports = self.checker.check_many([t for t in throws if t is not None])
         for i, report in zip(executable, reports, strict=True):
             valid[i] = report.collision_free
         objective = np.where(valid, MAX_SPEED - speed, INVALID)

@@ -142,7 +142,7 @@ class CollisionChecker:
         kin = self.geometry.kinematics
         self._kin = kin
         self._tool_driver = kin.driver[TOOL_LINK]
-        self._axes = np.array(kin._axes)
+        self._axes = kin.joint_axes
         ball_offset = np.asarray(model.config.ball.offset_in_gripper, float)
         self._ball_local = (kin.offset[TOOL_LINK] @ np.r_[ball_offset, 1.0])[:3]
         self._ball_radius = model.ball_radius
@@ -175,7 +175,11 @@ class CollisionChecker:
     def set_obstacles(self, obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle]) -> None:
         """Replace the known obstacles."""
         kin = self._kin
-        lows, highs, names, objects, links = [], [], [], [], []
+        lows: list[np.ndarray] = []
+        highs: list[np.ndarray] = []
+        names: list[str] = []
+        objects: list[fcl.CollisionObject] = []
+        links: list[str | None] = []  # None for an obstacle
         for shape in self._static_robot:
             pose = kin.link_pose(shape.link) @ shape.origin
             obj = fcl.CollisionObject(
@@ -278,7 +282,11 @@ class CollisionChecker:
         """
         h = self.check_period
         gravity = self.model.config.gravity
-        arm_q, arm_times, releases, release_velocity, durations = [], [], [], [], []
+        arm_q: list[np.ndarray] = []
+        arm_times: list[np.ndarray] = []
+        release_times: list[float] = []
+        release_velocity: list[np.ndarray] = []
+        durations: list[float] = []
         for throw in throws:
             if isinstance(throw, RetimedThrow):
                 release_time, duration = throw.release_time, throw.duration
@@ -296,12 +304,12 @@ class CollisionChecker:
                 qd_r = trajectory.interpolate(np.array([release_time]))[1][0]
             arm_q.append(q)
             arm_times.append(times)
-            releases.append(release_time)
+            release_times.append(release_time)
             release_velocity.append(qd_r)
             durations.append(duration)
         arm_frames = self._kin.joint_frames(np.concatenate(arm_q))  # (ΣM_arm, 7, 4, 4)
         arm_start = np.concatenate([[0], np.cumsum([len(t) for t in arm_times])])
-        releases = np.array(releases)
+        releases = np.array(release_times)
 
         # Release state of each throw: ball centre, and the Jacobian times θ̇ at release.
         release_rows = arm_start[:-1] + [
@@ -317,22 +325,24 @@ class CollisionChecker:
         landing = releases + flight
 
         # Each throw's samples: the arm's, then the arm at rest while the ball still flies.
-        rows, times, plan = [], [], []
+        row_parts: list[np.ndarray] = []
+        time_parts: list[np.ndarray] = []
+        plan_parts: list[np.ndarray] = []
         for p, (t_arm, duration) in enumerate(zip(arm_times, durations, strict=True)):
             extra = np.zeros(0)
             if landing[p] > duration:
                 extra = np.append(np.arange(duration + h, landing[p], h), landing[p])
-            rows.append(
+            row_parts.append(
                 np.r_[
                     np.arange(arm_start[p], arm_start[p + 1]),
                     np.full(len(extra), arm_start[p + 1] - 1),
                 ]
             )
-            times.append(np.concatenate([t_arm, extra]))
-            plan.append(np.full(len(t_arm) + len(extra), p))
-        start = np.concatenate([[0], np.cumsum([len(t) for t in times])])
-        frames = arm_frames[np.concatenate(rows)]
-        times, plan = np.concatenate(times), np.concatenate(plan)
+            time_parts.append(np.concatenate([t_arm, extra]))
+            plan_parts.append(np.full(len(t_arm) + len(extra), p))
+        start = np.concatenate([[0], np.cumsum([len(t) for t in time_parts])])
+        frames = arm_frames[np.concatenate(row_parts)]
+        times, plan = np.concatenate(time_parts), np.concatenate(plan_parts)
 
         # Ball centre: held until release, ballistic after, gone after touchdown.
         tool = frames[:, self._tool_driver]
@@ -451,10 +461,12 @@ class CollisionChecker:
         spread = windows - wc[:, None]
         wr = radii + np.sqrt(np.einsum("nwsi,nwsi->nws", spread, spread).max(axis=1))  # (Wn, S)
         act = np.concatenate([active, np.repeat(active[-1:], pad, axis=0)])
-        wact = act.reshape(-1, w, s_count).any(axis=1)
-        parts = []
+        wact = np.any(act.reshape(-1, w, s_count), axis=1)
+        parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
 
-        def fine(window_index: np.ndarray, shape: np.ndarray, partner: np.ndarray, kind: int):
+        def fine(
+            window_index: np.ndarray, shape: np.ndarray, partner: np.ndarray, kind: int
+        ) -> None:
             # Expand window candidates to their samples; keep those whose own bound touches.
             steps = (window_index[:, None] * w + np.arange(w)[None, :]).ravel()
             shape, partner = np.repeat(shape, w), np.repeat(partner, w)
@@ -498,7 +510,11 @@ class CollisionChecker:
             fine(wi, a[pi], b[pi], 1)
         wi, si = np.nonzero((wc[:, :, 2] <= wr) & wact)
         fine(wi, si, np.zeros_like(si), 2)
-        return tuple(np.concatenate(column) for column in zip(*parts, strict=True))
+        # `fine` ran at least twice above, so `parts` is never empty.
+        steps, shapes, partners, kinds = (
+            np.concatenate(column) for column in zip(*parts, strict=True)
+        )
+        return steps, shapes, partners, kinds
 
     def _relative_travel(self, poses: _ShapePoses, a: int, b: int, rows: slice) -> np.ndarray:
         """(M,) cumulative bound on how far shape b moves in shape a's frame, over `rows`.

@@ -249,7 +249,9 @@ def occlusion_cells(settings: OcclusionSettings) -> tuple[BoxObstacle, ...]:
     return tuple(cells)
 
 
-def draw_occluded(settings: OcclusionSettings, free_cells: int, rng: np.random.Generator):
+def draw_occluded(
+    settings: OcclusionSettings, free_cells: int, rng: np.random.Generator
+) -> np.ndarray:
     """Indices (sorted) into `occlusion_cells(settings)` of one random map's blocked cells.
 
     The count is `settings.rate` of the whole area's cells (to one cell), at most `free_cells`.

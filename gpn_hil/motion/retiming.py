@@ -139,7 +139,7 @@ class RetimedThrow:
             if mask.any():
                 for array, values in zip(out, segment.sample(times[mask] - offset), strict=True):
                     array[mask] = values
-        return tuple(out)
+        return out[0], out[1], out[2]
 
     @cached_property
     def trajectory(self) -> JointTrajectory:

@@ -22,15 +22,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gpn_hil.interface.requests import Attempt, AttemptOutcome
 from gpn_hil.motion.collision import CollisionChecker
 from gpn_hil.motion.obstacles import BoxObstacle
 from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
 
-HIT, MISS, BLOCKED, ROBOT_COLLISION = "hit", "miss", "ball blocked", "robot collision"
-REFUSED, NOT_OBSERVED, STOPPED, NO_CANDIDATE = "refused", "not observed", "stopped", "no candidate"
-DRIVER_LOST = "driver not responding"
+# What `RetryLoop.execute` returns: (throw id, outcome, observed landing or None, reason).
+Execution = tuple[int, AttemptOutcome, np.ndarray | None, str]
 
 
 def policy_key(policy: np.ndarray) -> bytes:
@@ -135,39 +135,21 @@ class CandidatePlanner:
 
 
 @dataclass
-class Attempt:
-    """What one attempt did (also its JSON form on planner/attempts)."""
-
-    number: int
-    throw_id: int
-    condition: list[float]
-    policy: list[float] | None
-    predicted: list[float] | None
-    observed: list[float] | None
-    error_m: float | None
-    outcome: str
-    reason: str = ""
-
-    def to_dict(self) -> dict:
-        return dict(self.__dict__)
-
-
-@dataclass
 class RetryLoop:
     """Attempts until a hit or the budget is spent.
 
     Args:
         planner: `CandidatePlanner`.
-        execute: runs a plan on the robot and reports (throw id, outcome, observed landing or
-            None, reason); outcome MISS for any landing (a hit is decided here from τ), or a
-            failure kind.
+        execute: runs a plan on the robot and reports an `Execution`: (throw id, outcome,
+            observed landing or None, reason); the outcome is MISS for any landing (a hit is
+            decided here from τ), or a failure kind.
         target: (2,) m. tolerance: τ, m. max_attempts: budget.
         obstacles: the known obstacles. adapt: learn from observed misses.
         max_shift: the largest condition change per attempt, m.
     """
 
     planner: CandidatePlanner
-    execute: Callable[[int, Plan], tuple[int, str, np.ndarray | None, str]]
+    execute: Callable[[int, Plan], Execution]
     target: np.ndarray
     tolerance: float
     max_attempts: int
@@ -194,17 +176,18 @@ class RetryLoop:
                     None,
                     None,
                     None,
-                    NO_CANDIDATE,
+                    AttemptOutcome.NO_CANDIDATE,
                     "no sampled candidate is executable and clear of the known obstacles",
                 )
                 self.attempts.append(attempt)
                 report(attempt)
                 return False
             excluded.add(policy_key(plan.throw.policy))
-            throw_id, outcome, observed, reason = self.execute(number, plan)
+            throw_id, reported, observed, reason = self.execute(number, plan)
+            outcome = AttemptOutcome(reported)
             error = None if observed is None else float(np.linalg.norm(observed - target))
-            if outcome == MISS and error is not None and error <= self.tolerance:
-                outcome = HIT
+            if outcome == AttemptOutcome.MISS and error is not None and error <= self.tolerance:
+                outcome = AttemptOutcome.HIT
             attempt = Attempt(
                 number,
                 throw_id,
@@ -218,11 +201,11 @@ class RetryLoop:
             )
             self.attempts.append(attempt)
             report(attempt)
-            if outcome == HIT:
+            if outcome == AttemptOutcome.HIT:
                 return True
-            if outcome == DRIVER_LOST:
+            if outcome == AttemptOutcome.DRIVER_LOST:
                 return False
-            if self.adapt and outcome == MISS and observed is not None:
+            if self.adapt and outcome == AttemptOutcome.MISS and observed is not None:
                 shift = target - np.asarray(observed, float)
                 norm = np.linalg.norm(shift)
                 if norm > self.max_shift:

@@ -236,6 +236,34 @@ class JointLimits:
     effort: np.ndarray
 
 
+def urdf_attribute(element: ET.Element, name: str) -> str:
+    """The value of a required URDF attribute.
+
+    Raises:
+        ValueError: `element` has no attribute `name` (a malformed URDF).
+    """
+    value = element.get(name)
+    if value is None:
+        label = element.get("name")
+        where = f"<{element.tag} name={label!r}>" if label is not None else f"<{element.tag}>"
+        raise ValueError(f"malformed URDF: {where} has no '{name}' attribute")
+    return value
+
+
+def urdf_child(element: ET.Element, tag: str) -> ET.Element:
+    """The first `<tag>` child of a URDF element, which must be present.
+
+    Raises:
+        ValueError: `element` has no `<tag>` child (a malformed URDF).
+    """
+    child = element.find(tag)
+    if child is None:
+        label = element.get("name")
+        where = f"<{element.tag} name={label!r}>" if label is not None else f"<{element.tag}>"
+        raise ValueError(f"malformed URDF: {where} has no <{tag}> element")
+    return child
+
+
 def _parse_joint(element: ET.Element) -> UrdfJoint:
     origin = element.find("origin")
     xyz = np.array((origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split(), float)
@@ -244,12 +272,14 @@ def _parse_joint(element: ET.Element) -> UrdfJoint:
     transform[:3, :3] = rpy_to_matrix(rpy)
     transform[:3, 3] = xyz
     axis_el = element.find("axis")
-    axis = np.array((axis_el.get("xyz") if axis_el is not None else "1 0 0").split(), float)
+    axis = np.array(
+        (urdf_attribute(axis_el, "xyz") if axis_el is not None else "1 0 0").split(), float
+    )
     return UrdfJoint(
-        name=element.get("name"),
-        kind=element.get("type"),
-        parent=element.find("parent").get("link"),
-        child=element.find("child").get("link"),
+        name=urdf_attribute(element, "name"),
+        kind=urdf_attribute(element, "type"),
+        parent=urdf_attribute(urdf_child(element, "parent"), "link"),
+        child=urdf_attribute(urdf_child(element, "child"), "link"),
         origin=transform,
         axis=axis / np.linalg.norm(axis),
     )
@@ -291,8 +321,10 @@ class BaxterModel:
         by_name = {j.get("name"): j for j in ET.fromstring(urdf_text).findall("joint")}
         rows = []
         for name in RIGHT_ARM_JOINTS:
-            limit = by_name[name].find("limit")
-            rows.append([float(limit.get(k)) for k in ("lower", "upper", "velocity", "effort")])
+            limit = urdf_child(by_name[name], "limit")
+            rows.append(
+                [float(urdf_attribute(limit, k)) for k in ("lower", "upper", "velocity", "effort")]
+            )
         lower, upper, velocity, effort = np.array(rows).T
         return JointLimits(
             lower=lower,

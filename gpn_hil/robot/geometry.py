@@ -26,12 +26,14 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection
 from gpn_hil.robot.baxter import (
     BASE_LINK,
     BaxterModel,
-    _axis_angle_matrix,
+    UrdfJoint,
     read_collada_vertices,
     robot_data_share_dir,
     rpy_to_matrix,
+    urdf_attribute,
+    urdf_child,
 )
-from gpn_hil.robot.kinematics import _axis_rotations
+from gpn_hil.robot.kinematics import axis_rotations
 
 GRIPPER_ROOT_LINK = "right_hand_link"
 # Bullet pads convex hulls with a collision margin: near contact, pybullet's Baxter torso measures
@@ -77,6 +79,8 @@ class CollisionShape:
             return fcl.Cylinder(self.size[0], self.size[1])
         if self.kind == "box":
             return fcl.Box(*self.size)
+        # `_shape` sets vertices and faces for every convex shape.
+        assert self.vertices is not None and self.faces is not None
         faces = np.hstack([np.full((len(self.faces), 1), 3), self.faces]).ravel()
         return fcl.Convex(self.vertices, len(self.faces), faces)
 
@@ -91,22 +95,28 @@ def _origin(element: ET.Element | None) -> np.ndarray:
 
 def _shape(link: str, collision: ET.Element) -> CollisionShape:
     origin = _origin(collision.find("origin"))
-    geometry = collision.find("geometry")[0]
-    vertices = faces = None
+    geometry = urdf_child(collision, "geometry")[0]
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+    size: tuple[float, ...]
     if geometry.tag == "sphere":
-        size = (float(geometry.get("radius")),)
+        size = (float(urdf_attribute(geometry, "radius")),)
         radius, local_center = size[0], np.zeros(3)
     elif geometry.tag == "cylinder":
-        size = (float(geometry.get("radius")), float(geometry.get("length")))
+        size = (
+            float(urdf_attribute(geometry, "radius")),
+            float(urdf_attribute(geometry, "length")),
+        )
         radius, local_center = float(np.hypot(size[0], size[1] / 2)), np.zeros(3)
     elif geometry.tag == "box":
-        size = tuple(float(v) for v in geometry.get("size").split())
+        size = tuple(float(v) for v in urdf_attribute(geometry, "size").split())
         radius, local_center = float(np.linalg.norm(size) / 2), np.zeros(3)
     elif geometry.tag == "mesh":
-        filename = geometry.get("filename").replace(_PACKAGE_URL, "")
+        filename = urdf_attribute(geometry, "filename").replace(_PACKAGE_URL, "")
         points = read_collada_vertices(robot_data_share_dir() / filename)
-        if geometry.get("scale"):
-            points = points * np.array(geometry.get("scale").split(), float)
+        scale = geometry.get("scale")
+        if scale:
+            points = points * np.array(scale.split(), float)
         vertices, faces = _padded_hull(points, HULL_MARGIN)
         size = ()
         local_center = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
@@ -152,13 +162,13 @@ class LinkKinematics:
         self.model = model
         frozen = dict(model.frozen_joints())
         arm_index = {name: k for k, name in enumerate(model.joint_names)}
-        children: dict[str, list] = {}
+        children: dict[str, list[UrdfJoint]] = {}
         for joint in model.joints.values():
             children.setdefault(joint.parent, []).append(joint)
         self.driver: dict[str, int] = {BASE_LINK: -1}
         self.offset: dict[str, np.ndarray] = {BASE_LINK: model.base_transform()}
-        self._joint_pre: list[tuple[int, np.ndarray]] = [None] * 7  # parent driver, pre-rotation
-        self._axes: list[np.ndarray] = [None] * 7
+        joint_pre: dict[int, tuple[int, np.ndarray]] = {}  # parent driver, pre-rotation
+        axes: dict[int, np.ndarray] = {}
         stack = [BASE_LINK]
         while stack:
             parent = stack.pop()
@@ -166,22 +176,33 @@ class LinkKinematics:
                 pre = self.offset[parent] @ joint.origin
                 if joint.name in arm_index:
                     k = arm_index[joint.name]
-                    self._joint_pre[k] = (self.driver[parent], pre)
-                    self._axes[k] = joint.axis
+                    joint_pre[k] = (self.driver[parent], pre)
+                    axes[k] = joint.axis
                     self.driver[joint.child], self.offset[joint.child] = k, np.eye(4)
                 else:
                     motion = np.eye(4)
                     if joint.name in frozen and joint.kind == "prismatic":
                         motion[:3, 3] = joint.axis * frozen[joint.name]
                     elif joint.name in frozen:
-                        motion[:3, :3] = _axis_angle_matrix(joint.axis, frozen[joint.name])
+                        angle = np.array([frozen[joint.name]])
+                        motion[:3, :3] = axis_rotations(joint.axis, angle)[0]
                     self.driver[joint.child] = self.driver[parent]
                     self.offset[joint.child] = pre @ motion
                 stack.append(joint.child)
+        unreached = [model.joint_names[k] for k in range(7) if k not in joint_pre]
+        if unreached:
+            raise ValueError(f"right-arm joints not reachable from {BASE_LINK}: {unreached}")
+        self._joint_pre: list[tuple[int, np.ndarray]] = [joint_pre[k] for k in range(7)]
+        self._axes: list[np.ndarray] = [axes[k] for k in range(7)]
         self._z_axis = [bool(np.allclose(axis, [0.0, 0.0, 1.0])) for axis in self._axes]
         for k in range(7):
             if self._joint_pre[k][0] != k - 1:
                 raise ValueError("the right-arm joints do not form a serial chain")
+
+    @property
+    def joint_axes(self) -> np.ndarray:
+        """(7, 3) each right-arm joint's unit rotation axis in its own frame (a copy)."""
+        return np.array(self._axes)
 
     def joint_frames(self, q: np.ndarray) -> np.ndarray:
         """(M, 7, 4, 4) world frames of the arm joints after their rotation, for q (M, 7)."""
@@ -204,7 +225,7 @@ class LinkKinematics:
                 frames[:, k, :3, 1] = R[..., 1] * cos - R[..., 0] * sin
                 frames[:, k, :3, 2] = R[..., 2]
             else:
-                frames[:, k, :3, :3] = R @ _axis_rotations(self._axes[k], q[:, k])
+                frames[:, k, :3, :3] = R @ axis_rotations(self._axes[k], q[:, k])
             frames[:, k, :3, 3] = p
         return frames
 
@@ -213,6 +234,8 @@ class LinkKinematics:
         k = self.driver[link]
         if k == -1:
             return self.offset[link]
+        if joint_frames is None:
+            raise ValueError(f"link {link} moves with the arm: its pose needs joint_frames")
         return joint_frames[:, k] @ self.offset[link]
 
     def descendants(self, link: str) -> set[str]:
@@ -259,7 +282,7 @@ def robot_geometry(model: BaxterModel) -> RobotGeometry:
     """The `RobotGeometry` of `model` (built once per model: meshes are parsed and hulled)."""
     root = ET.fromstring(model.urdf_path.read_text())
     shapes = tuple(
-        _shape(link.get("name"), collision)
+        _shape(urdf_attribute(link, "name"), collision)
         for link in root.findall("link")
         for collision in link.findall("collision")
     )
@@ -279,11 +302,11 @@ def robot_geometry(model: BaxterModel) -> RobotGeometry:
         pose = pose if pose.ndim == 2 else pose[0]
         objects.append(fcl.CollisionObject(shape.fcl_geometry(), _shape_transform(pose, shape)))
     request = fcl.DistanceRequest()
-    for i, a in enumerate(shapes):
+    for i, shape_a in enumerate(shapes):
         for j in range(i + 1, len(shapes)):
-            b = shapes[j]
-            pair = (min(a.link, b.link), max(a.link, b.link))
-            if a.link == b.link or pair in allowed:
+            shape_b = shapes[j]
+            pair = (min(shape_a.link, shape_b.link), max(shape_a.link, shape_b.link))
+            if shape_a.link == shape_b.link or pair in allowed:
                 continue
             gap = fcl.distance(objects[i], objects[j], request, fcl.DistanceResult())
             if gap <= DEFAULT_CLEARANCE:

@@ -12,8 +12,16 @@ import numpy as np
 from gpn_hil.robot.baxter import BaxterModel
 
 
-def _axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotations by `angles` (N,) about the unit `axis` (3,), as (N, 3, 3)."""
+def axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """Rotation matrices about one axis, by Rodrigues' formula R = I + sin θ K + (1 − cos θ) K².
+
+    Args:
+        axis: (3,) unit rotation axis.
+        angles: (N,) rotation angles, rad (right-handed about `axis`).
+
+    Returns:
+        (N, 3, 3) rotation matrices, one per angle.
+    """
     x, y, z = axis
     K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     c, s = np.cos(angles)[:, None, None], np.sin(angles)[:, None, None]
@@ -31,7 +39,7 @@ class ArmKinematics:
         self.model = model
         base = model.base_transform()
         # Fold every run of fixed joints into the transform that precedes the next moving joint.
-        self._steps: list[tuple[np.ndarray, np.ndarray | None]] = []
+        self._steps: list[tuple[np.ndarray, np.ndarray]] = []
         pending = base
         for joint in model.chain:
             pending = pending @ joint.origin
@@ -64,7 +72,7 @@ class ArmKinematics:
             R = R @ fixed[:3, :3]
             origins[:, i] = p
             axes[:, i] = R @ axis
-            R = R @ _axis_rotations(axis, q[:, i])
+            R = R @ axis_rotations(axis, q[:, i])
         p = p + R @ self._tool_offset[:3, 3]
         R = R @ self._tool_offset[:3, :3]
         return {

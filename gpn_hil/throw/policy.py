@@ -214,7 +214,7 @@ def plan_violations(plan: CubicPlan, model: BaxterModel) -> np.ndarray:
     limits = model.limits
     outside = (low < limits.lower).any(axis=1) | (high > limits.upper).any(axis=1)
     too_fast = (plan.peak_speeds() > limits.velocity * (1 + 1e-9)).any(axis=1)
-    return outside | too_fast
+    return np.asarray(outside | too_fast)
 
 
 def sample_valid_policies(

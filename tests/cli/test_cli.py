@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 
 def _run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
@@ -28,7 +30,8 @@ def test_every_command_explains_itself() -> None:
     from gpn_hil.drivers.daemon import build_parser as driver_parser
 
     parser = build_parser()
-    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    # argparse has no public way to reach a parser's sub-commands.
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))  # noqa: SLF001
     assert {"experiment", "home", "up", "demo", "throw"} <= set(commands.choices)
     for name, command in commands.choices.items():
         text = command.format_help()  # raises on a malformed help string
@@ -36,6 +39,7 @@ def test_every_command_explains_itself() -> None:
     assert "--backend {emulator,baxter,ros2_control}" in driver_parser().format_help()
 
 
+@pytest.mark.stack
 def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
     result = _run("demo", "--fast", "--out", str(tmp_path))
     assert result.returncode == 0, result.stdout + result.stderr
@@ -48,6 +52,7 @@ def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
     ]
 
 
+@pytest.mark.slow
 def test_throw_demo_writes_a_png(tmp_path: Path) -> None:
     out = tmp_path / "demo.png"
     result = _run("throw-demo", "--out", str(out))

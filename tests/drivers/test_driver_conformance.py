@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gpn_hil import shipped
 from gpn_hil.hil.stack import free_port, running
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.conformance import check_driver
 from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
+
+pytestmark = pytest.mark.stack
 
 
 def test_emulator_driver_conforms(model) -> None:
@@ -20,8 +23,8 @@ def test_emulator_driver_conforms(model) -> None:
         running("gpn_hil.drivers.daemon", "--listen", endpoint) as driver,
         open_session(connect=[endpoint]) as session,
     ):
-        passed = check_driver(session, (throw.trajectory, throw.release_time), model)
-    assert len(passed) == 17, passed
-    assert any("watchdog" in line for line in passed)
+        report = check_driver(session, (throw.trajectory, throw.release_time), model)
+    assert report.all_passed, f"\n{report}"
+    assert len(report.results) == 21
     # Every refusal was logged by the driver with its reason, and the driver went on.
     assert sum("refused" in line for line in driver.log) >= 10

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from gpn_hil import shipped
-from gpn_hil.drivers.baxter import BaxterConfig, baxter_keys
+from gpn_hil.drivers.baxter import BaxterConfig
 from gpn_hil.drivers.configs import ConfigError, config_from_dict
 from gpn_hil.drivers.description import limit_disagreements
 from gpn_hil.drivers.joint_feed import JointFeed
@@ -28,11 +28,14 @@ from gpn_hil.interface.arm import throw_command
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.conformance import check_driver
 from gpn_hil.interface.messages import MessageError
+from gpn_hil.interface.requests import AttemptOutcome, RequestStatus
+from gpn_hil.interface.ros1 import baxter_keys
 from gpn_hil.motion.retiming import ThrowRetimer
-from gpn_hil.planning.planner import HIT
 from gpn_hil.robot.baxter import source_urdf_path
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 from robot_emulator.wire_robots import FAULTS_KEY
+
+pytestmark = pytest.mark.stack
 
 # -- the wire formats -----------------------------------------------------------------------------
 
@@ -186,9 +189,9 @@ def _test_throw(model):
 def test_backend_conforms(name, model, tmp_path):
     backend, config = BACKENDS[name]
     with robot_and_driver(backend, config, tmp_path) as (session, driver, _):
-        passed = check_driver(session, _test_throw(model), model)
-    assert len(passed) == 17, passed
-    assert passed[1] == f"status: idle ({backend})"
+        report = check_driver(session, _test_throw(model), model)
+    assert report.all_passed, f"\n{report}"
+    assert report.result("status idle").detail == f"idle ({backend})"
     assert sum("refused" in line for line in driver.log) >= 10
 
 
@@ -362,10 +365,10 @@ def test_planner_driver_robot_tracker_landing(backend):
             result, attempts = operator.throw((1.2, -1.0), 0.15, 5, seed=0)
         finally:
             operator.close()
-    assert result["status"] == "hit", (result, attempts)
+    assert result.status == RequestStatus.HIT, (result, attempts)
     final = attempts[-1]
-    assert final["outcome"] == HIT and final["error_m"] <= 0.15
-    assert final["observed"] is not None  # the tracker's landing, attributed to this throw
+    assert final.outcome == AttemptOutcome.HIT and final.error_m <= 0.15
+    assert final.observed is not None  # the tracker's landing, attributed to this throw
 
 
 def test_shipped_driver_configs_load():

@@ -70,6 +70,7 @@ def test_impossible_settings_are_refused(overrides, message):
     assert message in str(error.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "arguments",
     [["2", "--k", "11"], ["2", "--tau", "-0.5"], ["2", "--occlusion", "100"]],
@@ -98,6 +99,7 @@ def test_cli_refuses_an_unknown_experiment(tmp_path):
     assert "invalid choice: '5'" in run.stderr
 
 
+@pytest.mark.slow
 def test_reusing_one_execution_agrees_with_re_simulating_the_map():
     """A throw executed once without obstacles fails on a map exactly when re-simulating it
     with that map's boxes makes the arm or the ball touch one (the basis of Experiment 2)."""
@@ -144,6 +146,7 @@ def test_reusing_one_execution_agrees_with_re_simulating_the_map():
     assert all(hit == expected for hit, expected in verdicts), verdicts
 
 
+@pytest.mark.slow
 def test_quick_report_end_to_end_and_resumed_from_its_cache(tmp_path):
     out = tmp_path / "report"
     command = [

@@ -34,6 +34,7 @@ def router(tmp_path: Path):
         yield endpoint
 
 
+@pytest.mark.stack
 def test_only_the_planner_may_command_the_arm(router: str) -> None:
     sessions = {user: open_session([router], user=user, password=USERS[user]) for user in USERS}
     try:
@@ -54,8 +55,9 @@ def test_only_the_planner_may_command_the_arm(router: str) -> None:
             session.close()
 
 
+@pytest.mark.stack
 def test_only_the_driver_may_command_a_real_robot(router: str) -> None:
-    from gpn_hil.drivers.baxter import baxter_keys
+    from gpn_hil.interface.ros1 import baxter_keys
 
     keys = (baxter_keys("right")["command"], baxter_keys("right")["gripper"])
     keys += ("joint_trajectory_controller/joint_trajectory", "gripper_controller/commands")
@@ -77,6 +79,7 @@ def test_only_the_driver_may_command_a_real_robot(router: str) -> None:
             session.close()
 
 
+@pytest.mark.stack
 def test_a_wrong_password_is_refused(router: str) -> None:
     with pytest.raises(zenoh.ZError):
         open_session([router], user="operator", password="guess").close()

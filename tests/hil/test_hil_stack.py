@@ -16,8 +16,10 @@ from gpn_hil.hil.operator import Operator
 from gpn_hil.hil.stack import DaemonError, free_port, local_stack, running, wait_for
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
+from gpn_hil.interface.requests import AttemptOutcome, RequestStatus
 from gpn_hil.motion.obstacles import ObstacleMap
-from gpn_hil.planning.planner import BLOCKED, DRIVER_LOST, HIT
+
+pytestmark = pytest.mark.stack
 
 BEHIND_THE_WALL = (1.2, -1.0)
 
@@ -37,35 +39,45 @@ def test_retry_until_hit_around_an_unknown_wall(stack) -> None:
     _, operator, _ = stack
     seen = []
     result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=0, on_attempt=seen.append)
-    assert result["status"] == "hit", (result, attempts)
-    outcomes = [a["outcome"] for a in attempts]
-    assert BLOCKED in outcomes[:-1] and outcomes[-1] == HIT, outcomes
+    assert result.status == RequestStatus.HIT, (result, attempts)
+    outcomes = [a.outcome for a in attempts]
+    blocked = AttemptOutcome.BALL_BLOCKED
+    assert blocked in outcomes[:-1] and outcomes[-1] == AttemptOutcome.HIT, outcomes
     assert seen == attempts  # reported as they happened, in order
-    policies = {tuple(a["policy"]) for a in attempts}
+    policies = {tuple(a.policy) for a in attempts}
     assert len(policies) == len(attempts)  # never the same candidate twice
     final = attempts[-1]
-    assert final["error_m"] <= 0.1
-    assert np.linalg.norm(np.subtract(final["observed"], BEHIND_THE_WALL)) == pytest.approx(
-        final["error_m"]
+    assert final.error_m <= 0.1
+    assert np.linalg.norm(np.subtract(final.observed, BEHIND_THE_WALL)) == pytest.approx(
+        final.error_m
     )
 
 
 def test_a_known_wall_is_avoided_before_throwing(stack) -> None:
     _, operator, _ = stack
     result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, ObstacleMap((WALL,)), seed=0)
-    assert result["status"] == "hit"
-    assert BLOCKED not in [a["outcome"] for a in attempts]
+    assert result.status == RequestStatus.HIT
+    assert AttemptOutcome.BALL_BLOCKED not in [a.outcome for a in attempts]
+
+
+def _request(**changes: object) -> bytes:
+    """A valid request with `changes` (None removes a field)."""
+    request = {"version": 1, "request_id": "bad", "target": [1.0, -1.0], **changes}
+    return json.dumps({k: v for k, v in request.items() if v is not None}).encode()
 
 
 @pytest.mark.parametrize(
     ("payload", "reason"),
     [
         (b"{not json", "not JSON"),
-        (json.dumps({"version": 7, "target": [1, 1]}).encode(), "unsupported request version"),
-        (json.dumps({"version": 1, "target": [1, "x"]}).encode(), "bad or missing field"),
-        (json.dumps({"version": 1, "target": [float("nan"), 0]}).encode(), "two finite"),
-        (json.dumps({"version": 1, "target": [1, -1], "tolerance": -1}).encode(), "tolerance"),
-        (json.dumps({"version": 1, "target": [9.0, 9.0]}).encode(), "outside the area"),
+        (_request(version=7), "unsupported version"),
+        (_request(target=[1, "x"]), "target must be a finite number"),
+        (_request(target=[float("nan"), 0]), "target must be a finite number"),
+        (_request(tolerance=-1), "tolerance"),
+        (_request(adapt="false"), "adapt must be true or false"),
+        (_request(target=[9.0, 9.0]), "outside the area"),
+        (_request(request_id=None), "missing field(s) ['request_id']"),
+        (_request(colour="red"), "unknown field(s) ['colour']"),
     ],
 )
 def test_bad_requests_get_an_error_result(stack, payload: bytes, reason: str) -> None:
@@ -114,11 +126,12 @@ def test_killing_the_driver_mid_throw_is_reported_and_a_restart_recovers() -> No
             driver.kill()
             worker.join(timeout=30)
         result, attempts = done["result"]
-        assert result["status"] == "miss" and attempts[-1]["outcome"] == DRIVER_LOST, attempts
+        assert result.status == RequestStatus.MISS, attempts
+        assert attempts[-1].outcome == AttemptOutcome.DRIVER_LOST, attempts
         with running("gpn_hil.drivers.daemon", *connect, "--fast"):
             time.sleep(1.0)
             result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=1, timeout_s=60)
-        assert result["status"] == "hit"
+        assert result.status == RequestStatus.HIT
         operator.close()
 
 
@@ -148,7 +161,7 @@ def test_up_brings_the_stack_up_and_shuts_it_down_on_ctrl_c() -> None:
             time.sleep(1.0)
             result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=2, timeout_s=60)
             operator.close()
-        assert result["status"] == "hit"
+        assert result.status == RequestStatus.HIT
     assert up.returncode == 0 and "stack stopped" in up.log[-1]
 
 
@@ -168,7 +181,7 @@ def test_a_session_is_recorded_to_mcap_and_replayed(stack, tmp_path) -> None:
     )
     time.sleep(1.5)
     result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=3)
-    assert result["status"] == "hit"
+    assert result.status == RequestStatus.HIT
     out, _ = record.communicate(timeout=30)
     assert record.returncode == 0 and "wrote" in out
     with open(path, "rb") as handle:

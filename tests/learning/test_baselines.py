@@ -68,6 +68,7 @@ def test_baselines_refuse_bad_conditions(repertoire, model, bad) -> None:
         RepertoireLookup(*repertoire, model, noise=-0.1)
 
 
+@pytest.mark.slow
 def test_bayesopt_starts_at_the_best_qd_throw_and_improves_on_it(
     repertoire, model, emulator
 ) -> None:

@@ -17,6 +17,8 @@ from gpn_hil.learning.episodes import DatasetError, EpisodeStore
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
 
+pytestmark = pytest.mark.slow
+
 COLLECT = [sys.executable, "-m", "gpn_hil.cli", "collect", "--quick"]
 
 
@@ -30,7 +32,7 @@ def dataset(tmp_path_factory) -> Path:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    deadline = time.monotonic() + 240
+    deadline = time.monotonic() + 900  # a hang guard, not a speed bound
     while not (out / "shards" / "episodes_00000.npz").exists():
         assert first.poll() is None, "the collection ended before it could be interrupted"
         assert time.monotonic() < deadline, "no shard written in time"

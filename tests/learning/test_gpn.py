@@ -11,9 +11,11 @@ import pytest
 import torch
 
 from gpn_hil import shipped as shipped_data
-from gpn_hil.learning.generative.base import CheckpointError, PolicyModelTrainer, load_sampler
-from gpn_hil.learning.generative.flow import FlowConfig, FlowSampler, FlowTrainer
-from gpn_hil.learning.generative.gpn import GPNConfig, GPNSampler, GPNTrainer
+from gpn_hil.learning.generative import FAMILIES, load_sampler
+from gpn_hil.learning.generative import family as registered_family
+from gpn_hil.learning.generative.base import CheckpointError, PolicyModelTrainer
+from gpn_hil.learning.generative.flow import FlowConfig, FlowTrainer
+from gpn_hil.learning.generative.gpn import GPNConfig, GPNTrainer
 from gpn_hil.throw.policy import validate_policies
 
 SMALL_GPN = GPNConfig(
@@ -25,10 +27,8 @@ SMALL_GPN = GPNConfig(
     checkpoint_every=2,
 )
 SMALL_FLOW = FlowConfig(hidden=(32, 32, 32), batch_size=50, epochs=4, sample_steps=4)
-FAMILIES = {
-    "gpn": (GPNTrainer, SMALL_GPN, GPNSampler),
-    "flow": (FlowTrainer, SMALL_FLOW, FlowSampler),
-}
+# Every registered family is tested here with a small network.
+SMALL_CONFIGS = {"gpn": SMALL_GPN, "flow": SMALL_FLOW}
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,14 @@ def data() -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.fixture(params=sorted(FAMILIES))
 def family(request) -> tuple[type[PolicyModelTrainer], object, type]:
-    return FAMILIES[request.param]
+    entry = registered_family(request.param)
+    return entry.trainer, SMALL_CONFIGS[entry.name], entry.sampler
+
+
+def test_every_registered_family_has_a_small_test_config() -> None:
+    assert set(SMALL_CONFIGS) == set(FAMILIES)
+    for name, config in SMALL_CONFIGS.items():
+        assert isinstance(config, registered_family(name).config)
 
 
 def _weights(trainer: PolicyModelTrainer) -> list[torch.Tensor]:
@@ -74,6 +81,7 @@ def test_resumed_training_equals_uninterrupted(data, model, family, tmp_path: Pa
         assert torch.equal(a, b)
 
 
+@pytest.mark.slow
 def test_gpn_learns_the_landing_reconstruction(data, model) -> None:
     config = GPNConfig(
         noise_dim=16, hidden=(64, 64, 64), batch_size=50, epochs=30, generator_steps=5
@@ -82,6 +90,7 @@ def test_gpn_learns_the_landing_reconstruction(data, model) -> None:
     assert history[-1]["landing_error_m"] < 0.5 * history[0]["landing_error_m"]
 
 
+@pytest.mark.slow
 def test_flow_learns_the_velocity_field(data, model) -> None:
     config = FlowConfig(hidden=(64, 64, 64), batch_size=50, epochs=30)
     history = FlowTrainer(*data, config, model).train(progress=False)
@@ -160,6 +169,7 @@ def test_checkpoint_from_another_model_definition_is_refused(data, model, tmp_pa
         load_sampler(path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model_family", ["gpn", "flow"])
 def test_train_command_resumes(tmp_path: Path, model_family: str) -> None:
     import subprocess

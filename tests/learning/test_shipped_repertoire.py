@@ -53,7 +53,8 @@ def test_random_shipped_episodes_land_where_recorded(shipped, emulator, model) -
 
 def test_shipped_gpn_was_trained_on_the_shipped_repertoire(shipped, model) -> None:
     from gpn_hil.files import sha256_of
-    from gpn_hil.learning.generative.base import dataset_checksum, load_sampler
+    from gpn_hil.learning.generative import load_sampler
+    from gpn_hil.learning.generative.base import dataset_checksum
     from gpn_hil.learning.generative.gpn import GPNSampler
     from gpn_hil.throw.policy import validate_policies
 
@@ -74,7 +75,8 @@ def test_shipped_gpn_was_trained_on_the_shipped_repertoire(shipped, model) -> No
 
 def test_shipped_flow_model_was_trained_on_the_shipped_repertoire(shipped, model) -> None:
     from gpn_hil.files import sha256_of
-    from gpn_hil.learning.generative.base import dataset_checksum, load_sampler
+    from gpn_hil.learning.generative import load_sampler
+    from gpn_hil.learning.generative.base import dataset_checksum
     from gpn_hil.learning.generative.flow import FlowSampler
 
     path = shipped_data.FLOW

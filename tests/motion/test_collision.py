@@ -47,6 +47,7 @@ def test_clean_throw_is_collision_free(retimer, checker, emulator) -> None:
     assert abs(report.landing_time - result.landing_time) < 0.01
 
 
+@pytest.mark.slow
 def test_agrees_with_the_emulator_on_random_plans(model, retimer, checker, emulator) -> None:
     policies = sample_valid_policies(60, model, np.random.default_rng(4))
     verdicts = []

@@ -68,6 +68,7 @@ def test_arm_tracks_the_commanded_trajectory(emulator: BaxterEmulator, model: Ba
     assert np.abs(result.arm_positions - commanded).max() < 0.01
 
 
+@pytest.mark.slow
 def test_same_input_same_result(model: BaxterModel) -> None:
     config = EmulatorConfig(release_jitter_s=0.004, seed=7)
     runs = []
@@ -123,6 +124,7 @@ def test_robot_touching_an_obstacle_is_reported_with_the_link(model: BaxterModel
     )
 
 
+@pytest.mark.slow
 def test_self_contacts_name_real_link_pairs(emulator: BaxterEmulator, model: BaxterModel) -> None:
     policies = sample_valid_policies(10, model, np.random.default_rng(11))
     contacts = [c for p in policies for c in _throw(emulator, p).contacts if c.kind == "robot-self"]
@@ -207,6 +209,7 @@ def test_drag_in_both_models_agrees(model: BaxterModel) -> None:
     assert np.linalg.norm(with_drag - vacuum) > 1e-3
 
 
+@pytest.mark.slow
 def test_realtime_mode_paces_to_the_wall_clock(model: BaxterModel) -> None:
     with BaxterEmulator(EmulatorConfig(realtime=True), model) as emulator:
         start = time.perf_counter()

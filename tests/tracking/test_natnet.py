@@ -30,7 +30,8 @@ def _frame(number: int, t: float) -> MocapFrame:
     return MocapFrame(number, t, (ball,), t)
 
 
-def _receive(client: NatNetClient, timeout: float = 2.0) -> MocapFrame | None:
+def _receive(client: NatNetClient, timeout: float = 10.0) -> MocapFrame | None:
+    # A hang guard, not a latency bound: a loaded machine may take seconds to deliver.
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         frame = client.receive()
@@ -136,9 +137,9 @@ def test_server_keepalive_registers_a_unicast_client() -> None:
     with NatNetServer(address="127.0.0.1", command_port=0, data_port=0) as server:
         listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         listener.bind(("127.0.0.1", 0))
-        listener.settimeout(2.0)
+        listener.settimeout(10.0)
         listener.sendto(packet(NAT_KEEPALIVE), ("127.0.0.1", server.command_port))
-        deadline = time.monotonic() + 2
+        deadline = time.monotonic() + 10
         while not server.clients and time.monotonic() < deadline:
             time.sleep(0.01)
         server.send(_frame(9, 3.0))
@@ -173,16 +174,19 @@ def test_multicast_stream() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as free:
         free.bind(("127.0.0.1", 0))
         data_port = free.getsockname()[1]
-    with NatNetServer(
-        address="127.0.0.1", command_port=0, data_port=data_port, multicast=True
-    ) as server:
-        server._data.setsockopt(
-            socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1")
-        )
-        with NatNetClient(
+    with (
+        NatNetServer(
+            address="127.0.0.1",
+            command_port=0,
+            data_port=data_port,
+            multicast=True,
+            multicast_interface="127.0.0.1",
+        ) as server,
+        NatNetClient(
             "127.0.0.1", server.command_port, multicast=True, local_address="127.0.0.1"
-        ) as client:
-            assert client.info.multicast and client.info.data_port == data_port
-            server.send(_frame(5, 4.0))
-            frame = _receive(client)
-            assert frame is not None and frame.frame_number == 5
+        ) as client,
+    ):
+        assert client.info.multicast and client.info.data_port == data_port
+        server.send(_frame(5, 4.0))
+        frame = _receive(client)
+        assert frame is not None and frame.frame_number == 5

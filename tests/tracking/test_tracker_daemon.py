@@ -12,12 +12,14 @@ from gpn_hil import shipped
 from gpn_hil.hil.stack import free_port, running, wait_for
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
-from gpn_hil.interface.landing import LANDED, NOT_OBSERVED, landing_from_msg
+from gpn_hil.interface.landing import LandingOutcome, landing_from_msg
 from gpn_hil.learning.collect import clean_throws
 from gpn_hil.robot.kinematics import ArmKinematics
 from tracking.ground_truth import GroundTruth
 from tracking.mocap import EmulatedMocap
 from tracking.wire import ground_truth_to_msgs
+
+pytestmark = pytest.mark.stack
 
 TRACKER = "tracking.daemon"
 
@@ -88,7 +90,7 @@ def test_landing_over_zenoh_survives_bad_input(model, floor_throws) -> None:
             _publish(session, truth)
             assert wait_for(lambda t=throw_id: listener.final(t) is not None), "\n".join(daemon.log)
             event = listener.final(throw_id)
-            assert event.outcome == LANDED
+            assert event.outcome == LandingOutcome.LANDED
             assert np.linalg.norm(event.point - result.landing_point) < 0.01
             assert event.time == pytest.approx(truth.times[0] + result.landing_time, abs=0.01)
         assert any(not e.final for e in listener.events)  # forecasts in flight
@@ -100,7 +102,7 @@ def test_landing_over_zenoh_survives_bad_input(model, floor_throws) -> None:
             GroundTruth(*(a[seen] for a in (lost.times, lost.ball, lost.arm, lost.phase)), 9),
         )
         assert wait_for(lambda: listener.final(9) is not None, timeout=10)
-        assert listener.final(9).outcome == NOT_OBSERVED
+        assert listener.final(9).outcome == LandingOutcome.NOT_OBSERVED
         assert wait_for(
             lambda: listener.status and listener.status[-1]["dropped"].get("bad ground truth") == 3
         )
@@ -135,11 +137,15 @@ def test_natnet_source_republishes_a_motive_stream(model, floor_throws) -> None:
         session.declare_subscriber(messages.FRAMES_KEY, lambda s: received.append(s))
         time.sleep(0.5)
         assert wait_for(lambda: motive.clients)
-        for frame in frames:
-            motive.send(frame)
-            time.sleep(0.0005)
+        # In batches the daemon is waited for (not at a rate it must keep up with): UDP drops
+        # what a busy reader leaves in its buffer, so a fixed pace would count frames lost to load.
+        for start in range(0, len(frames), 20):
+            for frame in frames[start : start + 20]:
+                motive.send(frame)
+            sent = min(start + 20, len(frames))
+            assert wait_for(lambda n=sent: len(received) >= n, 10), (len(received), sent)
         assert wait_for(lambda: listener.final(0) is not None), listener.events
         event = listener.final(0)
-        assert event.outcome == LANDED
+        assert event.outcome == LandingOutcome.LANDED
         assert np.linalg.norm(event.point - result.landing_point) < 0.01
-        assert len(received) > 0.9 * len(frames)
+        assert len(received) == len(frames)

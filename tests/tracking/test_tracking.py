@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gpn_hil import shipped
-from gpn_hil.interface.landing import BLOCKED, LANDED, NOT_OBSERVED
+from gpn_hil.interface.landing import LandingOutcome
 from gpn_hil.learning.collect import clean_throws
 from gpn_hil.motion.obstacles import BoxObstacle
 from gpn_hil.motion.retiming import ThrowRetimer
@@ -90,6 +90,7 @@ def test_capturing_piece_by_piece_equals_capturing_whole(model, throws) -> None:
             np.testing.assert_array_equal(piece.ball().position, whole_frame.ball().position)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "settings",
     [MocapSettings(), MocapSettings(dropout=0.2, seed=5), MocapSettings(rate_hz=360.0)],
@@ -102,7 +103,7 @@ def test_landing_is_estimated_within_a_centimetre(model, throws, settings) -> No
         with EmulatedMocap(model, settings) as mocap:
             frames = mocap.capture(GroundTruth.from_throw(result, kinematics, throw_id=1))
         event = _final(BallTracker(), frames)
-        assert event.outcome == LANDED and event.observations >= 8
+        assert event.outcome == LandingOutcome.LANDED and event.observations >= 8
         errors.append(np.linalg.norm(event.point - result.landing_point))
         assert abs(event.time - result.landing_time) < 0.01
         assert 0 < event.uncertainty_m < 0.01
@@ -147,7 +148,7 @@ def test_a_ball_that_hits_a_wall_is_reported_blocked(model, throws) -> None:
     with EmulatedMocap(model, obstacles=(wall,)) as mocap:
         frames = mocap.capture(truth)
     event = _final(BallTracker(), frames)
-    assert event.outcome == BLOCKED
+    assert event.outcome == LandingOutcome.BLOCKED
     assert event.height > 0.1 and np.linalg.norm(event.point - result.landing_point) < 0.03
     assert np.linalg.norm(event.point - start) < np.linalg.norm(heading)
 
@@ -164,7 +165,7 @@ def test_no_landing_from_too_few_points_and_timeout_says_not_observed(model, thr
     events = [e for f in cut for e in tracker.process(f)]
     assert not any(e.final for e in events)
     event = tracker.check_timeout(cut[-1].capture_time + 2.0)
-    assert event.outcome == NOT_OBSERVED and event.final
+    assert event.outcome == LandingOutcome.NOT_OBSERVED and event.final
 
 
 def test_bad_frames_are_counted_and_change_nothing(model, throws) -> None:
@@ -227,5 +228,5 @@ def test_a_slow_swing_before_a_drop_is_not_a_blocked_ball(model, emulator) -> No
     with EmulatedMocap(model, MocapSettings(seed=12901)) as mocap:
         frames = mocap.capture(GroundTruth.from_throw(result, ArmKinematics(model), throw_id=1))
     event = _final(BallTracker(), frames)
-    assert event.outcome == LANDED
+    assert event.outcome == LandingOutcome.LANDED
     assert np.linalg.norm(event.point - result.landing_point) < 0.01

@@ -18,16 +18,17 @@ that client code is identical whichever family a checkpoint holds:
 from __future__ import annotations
 
 import hashlib
-import importlib
 import io
 import itertools
 import json
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 import torch
 from torch import nn
 from tqdm import tqdm
@@ -38,9 +39,6 @@ from gpn_hil.throw.policy import policy_lower_upper, validate_policies
 
 CHECKPOINT_FORMAT = "gpn-hil/gpn-checkpoint"
 CHECKPOINT_VERSION = 1
-# The module that implements each family; a checkpoint names its family ("gpn" if it predates
-# the field, as the shipped model does).
-FAMILIES = {"gpn": "gpn_hil.learning.generative.gpn", "flow": "gpn_hil.learning.generative.flow"}
 # Landing-area occupancy grid used to flag extrapolated conditions, m per cell.
 _AREA_CELL = 0.1
 _HINT = "make one with: gpn-hil train"
@@ -48,6 +46,39 @@ _HINT = "make one with: gpn-hil train"
 
 class CheckpointError(RuntimeError):
     """A checkpoint that cannot be used; the message names the file and the command to make one."""
+
+
+ConfigT = TypeVar("ConfigT", bound="FamilyConfig")
+
+
+class FamilyConfig(Protocol):
+    """What this module needs of a family's (frozen dataclass) config."""
+
+    # Read-only, as a frozen dataclass's fields are.
+    @property
+    def seed(self) -> int: ...
+
+    @property
+    def epochs(self) -> int: ...
+
+    @property
+    def batch_size(self) -> int: ...
+
+    @property
+    def checkpoint_every(self) -> int: ...
+
+    def architecture(self) -> dict:
+        """The settings that define the networks' shapes."""
+        ...
+
+    def signature(self) -> str:
+        """Identifies the network definition (see `network_signature`)."""
+        ...
+
+    @classmethod
+    def from_dict(cls: type[ConfigT], data: dict) -> ConfigT:
+        """The config from its checkpointed (JSON) form."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -103,7 +134,7 @@ def network_signature(networks: dict[str, nn.Module]) -> str:
     return hashlib.sha256(json.dumps(shapes, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def mlp(sizes: list[int], batch_norm: bool, activation: type[nn.Module]) -> nn.Sequential:
+def mlp(sizes: list[int], batch_norm: bool, activation: Callable[[], nn.Module]) -> nn.Sequential:
     """Fully connected layers of `sizes`; each hidden one gets (batch norm and) the activation."""
     layers: list[nn.Module] = []
     for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
@@ -113,12 +144,6 @@ def mlp(sizes: list[int], batch_norm: bool, activation: type[nn.Module]) -> nn.S
                 layers.append(nn.BatchNorm1d(fan_out))
             layers.append(activation())
     return nn.Sequential(*layers)
-
-
-def _family(name: str):
-    if name not in FAMILIES:
-        raise CheckpointError(f"unknown model family {name!r}; known: {', '.join(FAMILIES)}")
-    return importlib.import_module(FAMILIES[name])
 
 
 @dataclass(frozen=True)
@@ -173,16 +198,12 @@ def _check_training_data(policies: np.ndarray, landing: np.ndarray, model: Baxte
         raise ValueError("landing points must be finite (drop episodes that did not land)")
 
 
-def load_checkpoint(path: str | Path, architecture: dict | None = None) -> tuple[dict, dict]:
-    """Read a checkpoint of any family: (state, meta). Checks format, version and definition.
-
-    Args:
-        path: the checkpoint file.
-        architecture: if given, the network shape settings the caller expects.
+def read_checkpoint(path: str | Path) -> tuple[dict, dict]:
+    """Read a checkpoint of any family: (state, meta). Checks the format and version only; the
+    family's definition is checked by `check_definition`.
 
     Raises:
-        CheckpointError: missing, corrupt, another format, or a network definition that does not
-            match `architecture` (or this code's) — naming the file and `gpn-hil train`.
+        CheckpointError: missing, corrupt or another format, naming the file and `gpn-hil train`.
     """
     path = Path(path)
     try:
@@ -194,20 +215,36 @@ def load_checkpoint(path: str | Path, architecture: dict | None = None) -> tuple
         raise CheckpointError(f"{path} is not a readable GPN checkpoint ({exc}); {_HINT}") from exc
     if meta.get("format") != CHECKPOINT_FORMAT or meta.get("version") != CHECKPOINT_VERSION:
         raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT} v{CHECKPOINT_VERSION}; {_HINT}")
+    # A checkpoint names its family; the shipped GPN predates the field.
     meta.setdefault("model", "gpn")
-    family = _family(meta["model"])
-    config = family.config_from_dict(meta["config"])
+    return state, meta
+
+
+def check_definition(
+    path: str | Path, meta: dict, config_type: type[FamilyConfig], architecture: dict | None = None
+) -> FamilyConfig:
+    """The checkpoint's config, if this code's networks of its family can load it.
+
+    Args:
+        path: the checkpoint file (for messages). meta: its metadata (`read_checkpoint`).
+        config_type: the family's config class.
+        architecture: if given, the network shape settings the caller expects.
+
+    Raises:
+        CheckpointError: a network definition that does not match `architecture` or this code's.
+    """
+    config = config_type.from_dict(meta["config"])
     if architecture is not None and config.architecture() != architecture:
         raise CheckpointError(
             f"{path} holds a network {config.architecture()}, not the requested {architecture}; "
             f"{_HINT}"
         )
-    if meta["model_signature"] != family.model_signature(config):
+    if meta["model_signature"] != config.signature():
         raise CheckpointError(
             f"{path} was written by a different model definition (signature "
-            f"{meta['model_signature']}, this code {family.model_signature(config)}); {_HINT}"
+            f"{meta['model_signature']}, this code {config.signature()}); {_HINT}"
         )
-    return state, meta
+    return config
 
 
 class PolicyModelTrainer(ABC):
@@ -220,7 +257,7 @@ class PolicyModelTrainer(ABC):
     Args:
         policies: (N, 15) training policies.
         landing: (N, 2) their landing points, m.
-        config: the family's config dataclass (has seed, epochs, batch_size, checkpoint_every).
+        config: the family's `FamilyConfig`.
         model: the Baxter model (policy limits).
     """
 
@@ -259,7 +296,7 @@ class PolicyModelTrainer(ABC):
     def _train_epoch(self, order: torch.Tensor) -> dict[str, float]:
         """One pass over the data in `order` (a permutation of N); returns mean losses."""
 
-    def batches(self, order: torch.Tensor):
+    def batches(self, order: torch.Tensor) -> Iterator[torch.Tensor]:
         """Full batches of indices over `order` (a ragged tail is dropped, as the paper's)."""
         batch = self.config.batch_size
         for start in range(0, len(order) - batch + 1, batch):
@@ -307,7 +344,7 @@ class PolicyModelTrainer(ABC):
             "version": CHECKPOINT_VERSION,
             "model": self.family,
             "config": asdict(self.config),
-            "model_signature": _family(self.family).model_signature(self.config),
+            "model_signature": self.config.signature(),
             "dataset_sha256": self.checksum,
             "code_version": code_version(),
             "epoch": self.epoch,
@@ -327,18 +364,13 @@ class PolicyModelTrainer(ABC):
 
     def resume(self, path: str | Path) -> None:
         """Continue from a checkpoint of this same family, configuration and dataset."""
-        state, meta = load_checkpoint(path)
+        state, meta = read_checkpoint(path)
         if meta["model"] != self.family:
             raise CheckpointError(
                 f"{path} holds a {meta['model']} model, not {self.family}; "
                 f"train afresh with gpn-hil train --model {self.family}"
             )
-        config = _family(self.family).config_from_dict(meta["config"])
-        if config.architecture() != self.config.architecture():
-            raise CheckpointError(
-                f"{path} holds a network {config.architecture()}, not the requested "
-                f"{self.config.architecture()}; {_HINT}"
-            )
+        check_definition(path, meta, type(self.config), self.config.architecture())
         if meta["dataset_sha256"] != self.checksum:
             raise CheckpointError(
                 f"{path} was trained on another dataset (sha256 {meta['dataset_sha256'][:12]}…, "
@@ -380,7 +412,7 @@ class Samples:
         return np.argsort(error, axis=1, kind="stable")
 
 
-def checked_conditions(conditions, n: int) -> np.ndarray:
+def checked_conditions(conditions: npt.ArrayLike, n: int) -> np.ndarray:
     """(M, 2) float conditions from (2,) or (M, 2) input.
 
     Raises:
@@ -404,12 +436,14 @@ class PolicySampler(ABC):
     """Draws policies for landing points from a trained model of any family.
 
     Args:
-        state, meta: a checkpoint as `load_checkpoint` returns it.
+        state, meta: a checkpoint as `read_checkpoint` returns it.
     """
+
+    config_type: ClassVar[type[FamilyConfig]]
 
     def __init__(self, state: dict, meta: dict) -> None:
         self.meta = meta
-        self.config = _family(meta["model"]).config_from_dict(meta["config"])
+        self.config: Any = self.config_type.from_dict(meta["config"])
         self.normalizer = Normalizer.from_dict(meta["normalizer"])
         self.area = LandingArea.from_dict(meta["area"])
 
@@ -460,11 +494,17 @@ class PolicySampler(ABC):
         return self._forward
 
 
-def load_sampler(path: str | Path) -> PolicySampler:
-    """The sampler for whichever family the checkpoint at `path` holds.
+@dataclass(frozen=True)
+class ModelFamily:
+    """One generative family as the registry (`gpn_hil.learning.generative.FAMILIES`) holds it.
 
-    Raises:
-        CheckpointError: see `load_checkpoint`.
+    Attributes:
+        name: what checkpoints and `gpn-hil train --model` call it.
+        config: its `FamilyConfig` class. trainer: its `PolicyModelTrainer`. sampler: its
+            `PolicySampler`.
     """
-    state, meta = load_checkpoint(path)
-    return _family(meta["model"]).Sampler(state, meta)
+
+    name: str
+    config: type[FamilyConfig]
+    trainer: type[PolicyModelTrainer]
+    sampler: type[PolicySampler]

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from gpn_hil.learning.generative.base import (
+    ModelFamily,
     PolicyModelTrainer,
     PolicySampler,
     mlp,
@@ -53,9 +54,20 @@ class FlowConfig:
         """The settings that define the network's shape."""
         return {"hidden": list(self.hidden), "time_features": self.time_features}
 
+    def signature(self) -> str:
+        """Identifies the network definition: parameter names and shapes of every network."""
+        return network_signature({"V": VelocityField(self)})
+
+    @classmethod
+    def from_dict(cls, data: dict) -> FlowConfig:
+        """The config from its checkpointed form (JSON lists back to tuples)."""
+        return cls(**{**data, "hidden": tuple(data["hidden"])})
+
 
 class VelocityField(nn.Module):
     """v(x, t, c): (K, 15) unit policies, (K,) times in [0, 1], (K, 2) unit landings → (K, 15)."""
+
+    frequencies: torch.Tensor  # a buffer (register_buffer)
 
     def __init__(self, config: FlowConfig) -> None:
         super().__init__()
@@ -68,16 +80,6 @@ class VelocityField(nn.Module):
     def forward(self, x: torch.Tensor, t: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         angles = t[:, None] * self.frequencies[None]
         return self.net(torch.cat([x, c, torch.sin(angles), torch.cos(angles)], dim=1))
-
-
-def model_signature(config: FlowConfig) -> str:
-    """Identifies the network definition: parameter names and shapes of the velocity field."""
-    return network_signature({"V": VelocityField(config)})
-
-
-def config_from_dict(data: dict) -> FlowConfig:
-    """A `FlowConfig` from its checkpointed form (JSON lists back to tuples)."""
-    return FlowConfig(**{**data, "hidden": tuple(data["hidden"])})
 
 
 class FlowTrainer(PolicyModelTrainer):
@@ -112,6 +114,8 @@ class FlowTrainer(PolicyModelTrainer):
 class FlowSampler(PolicySampler):
     """Integrates the trained velocity field; expected landings come from the forward model."""
 
+    config_type = FlowConfig
+
     def __init__(self, state: dict, meta: dict) -> None:
         super().__init__(state, meta)
         self.field = VelocityField(self.config)
@@ -131,5 +135,4 @@ class FlowSampler(PolicySampler):
         return x.clamp(-1.0, 1.0).numpy(), None
 
 
-# The names gpn_hil.learning.generative.base looks a family up by.
-Trainer, Sampler = FlowTrainer, FlowSampler
+FAMILY = ModelFamily("flow", FlowConfig, FlowTrainer, FlowSampler)

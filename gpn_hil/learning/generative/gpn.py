@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from gpn_hil.learning.generative.base import (
+    ModelFamily,
     PolicyModelTrainer,
     PolicySampler,
     mlp,
@@ -58,6 +59,15 @@ class GPNConfig:
         """The settings that define the networks' shapes."""
         return {"noise_dim": self.noise_dim, "hidden": list(self.hidden)}
 
+    def signature(self) -> str:
+        """Identifies the network definition: parameter names and shapes of every network."""
+        return network_signature({"G": Generator(self), "D": Discriminator(self)})
+
+    @classmethod
+    def from_dict(cls, data: dict) -> GPNConfig:
+        """The config from its checkpointed form (JSON lists back to tuples)."""
+        return cls(**{**data, "hidden": tuple(data["hidden"])})
+
 
 class Generator(nn.Module):
     """G(z, c) → (policy in [−1, 1]^15, expected landing in normalised coordinates)."""
@@ -80,16 +90,6 @@ class Discriminator(nn.Module):
 
     def forward(self, policy: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([policy, c], dim=1))[:, 0]
-
-
-def model_signature(config: GPNConfig) -> str:
-    """Identifies the network definition: parameter names and shapes of G and D."""
-    return network_signature({"G": Generator(config), "D": Discriminator(config)})
-
-
-def config_from_dict(data: dict) -> GPNConfig:
-    """A `GPNConfig` from its checkpointed form (JSON lists back to tuples)."""
-    return GPNConfig(**{**data, "hidden": tuple(data["hidden"])})
 
 
 class GPNTrainer(PolicyModelTrainer):
@@ -163,6 +163,8 @@ class GPNTrainer(PolicyModelTrainer):
 class GPNSampler(PolicySampler):
     """Samples G(z, c); the expected landing is the generator's own landing output."""
 
+    config_type = GPNConfig
+
     def __init__(self, state: dict, meta: dict) -> None:
         super().__init__(state, meta)
         self.generator = Generator(self.config)
@@ -177,5 +179,4 @@ class GPNSampler(PolicySampler):
         return unit_policy.numpy(), unit_landing.numpy()
 
 
-# The names gpn_hil.learning.generative.base looks a family up by.
-Trainer, Sampler = GPNTrainer, GPNSampler
+FAMILY = ModelFamily("gpn", GPNConfig, GPNTrainer, GPNSampler)

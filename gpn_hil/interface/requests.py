@@ -1,0 +1,331 @@
+"""The operator-facing messages: throw requests, attempts and results, as typed JSON.
+
+Operators (the CLI, the console, any client written from docs/contract.md) put a `ThrowRequest`
+on planner/requests; the planner answers with one `AttemptReport` per attempt on
+planner/attempts as it finishes and one `RequestResult` on planner/results. Each message has
+one `encode` (JSON bytes with a "version" field) and one `decode`, which refuses bad input with
+`RequestError` naming the field: not JSON, another version, an unknown or missing field, or a
+value of the wrong type or out of range. Outcomes and statuses are `StrEnum`s, so their JSON
+form is the plain string (`"ball blocked"`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, fields
+from enum import StrEnum
+from typing import Any, ClassVar
+
+from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
+
+VERSION = 1
+# Bounds of a request: beyond these a request is refused, never half-served.
+MAX_TOLERANCE_M = 5.0
+MAX_ATTEMPTS = 100
+
+
+class RequestError(ValueError):
+    """A message that cannot be used; the message names the field and what it must be."""
+
+
+class AttemptOutcome(StrEnum):
+    """How one attempt ended."""
+
+    HIT = "hit"
+    MISS = "miss"
+    BALL_BLOCKED = "ball blocked"
+    ROBOT_COLLISION = "robot collision"
+    REFUSED = "refused"
+    NOT_OBSERVED = "not observed"
+    STOPPED = "stopped"
+    NO_CANDIDATE = "no candidate"
+    DRIVER_LOST = "driver not responding"
+
+
+class RequestStatus(StrEnum):
+    """How a request ended: a hit within τ, the budget spent, or refused/failed with a reason."""
+
+    HIT = "hit"
+    MISS = "miss"
+    ERROR = "error"
+
+
+def _load(payload: bytes | str, kind: str) -> dict:
+    try:
+        data = json.loads(payload)
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise RequestError(f"{kind}: not JSON ({exc})") from exc
+    if not isinstance(data, dict):
+        raise RequestError(f"{kind}: a JSON object is expected")
+    version = data.pop("version", None)
+    if type(version) is not int or version != VERSION:
+        raise RequestError(f"{kind}: unsupported version {version!r} (expected {VERSION})")
+    return data
+
+
+def _check_fields(cls: type, required: tuple[str, ...], data: dict, kind: str) -> None:
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise RequestError(f"{kind}: unknown field(s) {unknown}; known: {sorted(known)}")
+    missing = sorted(name for name in required if name not in data)
+    if missing:
+        raise RequestError(f"{kind}: missing field(s) {missing}")
+
+
+def _finite(value: Any, field: str, kind: str) -> float:
+    # bool is an int to Python, never a number to an operator.
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise RequestError(f"{kind}: {field} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _integer(value: Any, field: str, kind: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise RequestError(f"{kind}: {field} must be a whole number, got {value!r}")
+    return value
+
+
+def _point(value: Any, field: str, kind: str) -> tuple[float, float]:
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        raise RequestError(f"{kind}: {field} must be two numbers [x, y] in m, got {value!r}")
+    return _finite(value[0], field, kind), _finite(value[1], field, kind)
+
+
+def _optional_points(value: Any, length: int, field: str, kind: str) -> list[float] | None:
+    if value is None:
+        return None
+    if not isinstance(value, list) or len(value) != length:
+        raise RequestError(f"{kind}: {field} must be null or {length} numbers, got {value!r}")
+    return [_finite(v, field, kind) for v in value]
+
+
+@dataclass(frozen=True)
+class ThrowRequest:
+    """Throw at `target` until the ball lands within `tolerance` or `max_attempts` are spent.
+
+    Attributes:
+        request_id: the client's name for the request; every answer carries it.
+        target: (x, y) landing point on the floor, m, robot frame.
+        tolerance: τ, m, in (0, 5].
+        max_attempts: the attempt budget, 1…100.
+        obstacles: the obstacles the planner should know (its fcl check avoids them), or None.
+        adapt: learn from observed misses (the condition shift); False is the paper's loop.
+        seed: makes the sampling repeatable, 0…2³¹−1; None draws fresh noise.
+    """
+
+    REQUIRED: ClassVar[tuple[str, ...]] = ("request_id", "target")
+
+    request_id: str
+    target: tuple[float, float]
+    tolerance: float = 0.1
+    max_attempts: int = 10
+    obstacles: ObstacleMap | None = None
+    adapt: bool = True
+    seed: int | None = None
+
+    def encode(self) -> bytes:
+        return json.dumps(
+            {
+                "version": VERSION,
+                "request_id": self.request_id,
+                "target": list(self.target),
+                "tolerance": self.tolerance,
+                "max_attempts": self.max_attempts,
+                "obstacles": None if self.obstacles is None else self.obstacles.to_dict(),
+                "adapt": self.adapt,
+                "seed": self.seed,
+            }
+        ).encode()
+
+    @classmethod
+    def decode(cls, payload: bytes | str) -> ThrowRequest:
+        """Raises: RequestError naming the field that is wrong."""
+        data = _load(payload, "request")
+        request_id = data.get("request_id")
+        kind = "request" if not isinstance(request_id, str) else f"request {request_id!r}"
+        _check_fields(cls, cls.REQUIRED, data, kind)
+        if not isinstance(request_id, str):
+            raise RequestError(f"request: request_id must be a string, got {request_id!r}")
+        tolerance = _finite(data.get("tolerance", 0.1), "tolerance", kind)
+        if not 0 < tolerance <= MAX_TOLERANCE_M:
+            raise RequestError(f"{kind}: tolerance must be in (0, {MAX_TOLERANCE_M:g}] m")
+        max_attempts = _integer(data.get("max_attempts", 10), "max_attempts", kind)
+        if not 1 <= max_attempts <= MAX_ATTEMPTS:
+            raise RequestError(f"{kind}: max_attempts must be 1…{MAX_ATTEMPTS}")
+        adapt = data.get("adapt", True)
+        if not isinstance(adapt, bool):
+            raise RequestError(f"{kind}: adapt must be true or false, got {adapt!r}")
+        seed = data.get("seed")
+        if seed is not None and not 0 <= _integer(seed, "seed", kind) < 2**31:
+            raise RequestError(f"{kind}: seed must be null or 0…2³¹−1, got {seed!r}")
+        obstacles = None
+        if data.get("obstacles") is not None:
+            try:
+                obstacles = ObstacleMap.from_dict(data["obstacles"], "obstacles")
+            except (ValueError, TypeError, ObstacleMapError) as exc:
+                raise RequestError(f"{kind}: {exc}") from exc
+        return cls(
+            request_id,
+            _point(data["target"], "target", kind),
+            tolerance,
+            max_attempts,
+            obstacles,
+            adapt,
+            seed,
+        )
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """What one attempt did.
+
+    Attributes:
+        number: 1, 2, … within the request. throw_id: the driver's throw (0: nothing thrown).
+        condition: (x, y) the model was sampled for, m (the target, or shifted by adaptation).
+        policy: the 15-D policy thrown, or None. predicted: its forward-model landing, or None.
+        observed: where the tracker saw the ball land or stop, or None.
+        error_m: distance from observed to the target, or None.
+        outcome: how it ended. reason: detail for a failure ("" for a landing).
+    """
+
+    REQUIRED: ClassVar[tuple[str, ...]] = (
+        "number",
+        "throw_id",
+        "condition",
+        "policy",
+        "predicted",
+        "observed",
+        "error_m",
+        "outcome",
+    )
+
+    number: int
+    throw_id: int
+    condition: list[float]
+    policy: list[float] | None
+    predicted: list[float] | None
+    observed: list[float] | None
+    error_m: float | None
+    outcome: AttemptOutcome
+    reason: str = ""
+
+    def summary(self) -> str:
+        """One line for an operator's terminal: number, outcome, error, landing, reason."""
+        error = "" if self.error_m is None else f"{self.error_m * 100:6.1f} cm"
+        where = ""
+        if self.observed is not None:
+            where = f"landed ({self.observed[0]:+.2f}, {self.observed[1]:+.2f})"
+        return (
+            f"  attempt {self.number:>2}: {self.outcome:<16} {error:>9}  {where}"
+            f"  {self.reason}".rstrip()
+        )
+
+
+@dataclass(frozen=True)
+class AttemptReport:
+    """An `Attempt` on planner/attempts, tagged with its request."""
+
+    REQUIRED: ClassVar[tuple[str, ...]] = ("request_id", *Attempt.REQUIRED)
+
+    request_id: str
+    attempt: Attempt
+
+    def encode(self) -> bytes:
+        fields_ = {f.name: getattr(self.attempt, f.name) for f in fields(Attempt)}
+        return json.dumps({"version": VERSION, "request_id": self.request_id, **fields_}).encode()
+
+    @classmethod
+    def decode(cls, payload: bytes | str) -> AttemptReport:
+        """Raises: RequestError naming the field that is wrong."""
+        data = _load(payload, "attempt")
+        known = {"request_id", *(f.name for f in fields(Attempt))}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise RequestError(f"attempt: unknown field(s) {unknown}")
+        missing = sorted(name for name in cls.REQUIRED if name not in data)
+        if missing:
+            raise RequestError(f"attempt: missing field(s) {missing}")
+        request_id = data.pop("request_id")
+        if not isinstance(request_id, str):
+            raise RequestError(f"attempt: request_id must be a string, got {request_id!r}")
+        try:
+            outcome = AttemptOutcome(data["outcome"])
+        except ValueError as exc:
+            raise RequestError(f"attempt: unknown outcome {data['outcome']!r}") from exc
+        error = data["error_m"]
+        attempt = Attempt(
+            _integer(data["number"], "number", "attempt"),
+            _integer(data["throw_id"], "throw_id", "attempt"),
+            [*_point(data["condition"], "condition", "attempt")],
+            _optional_points(data["policy"], 15, "policy", "attempt"),
+            _optional_points(data["predicted"], 2, "predicted", "attempt"),
+            _optional_points(data["observed"], 2, "observed", "attempt"),
+            None if error is None else _finite(error, "error_m", "attempt"),
+            outcome,
+            str(data.get("reason", "")),
+        )
+        return cls(request_id, attempt)
+
+
+@dataclass(frozen=True)
+class RequestResult:
+    """The one answer to a request, on planner/results.
+
+    Attributes:
+        request_id: the request's ("" when a request was too malformed to carry one).
+        status: hit, miss (budget spent) or error (refused or failed; see reason).
+        attempts: how many attempts were made. hit_attempt: the number of the hit, or None.
+        reason: why it missed or failed ("" for a hit).
+    """
+
+    REQUIRED: ClassVar[tuple[str, ...]] = ("request_id", "status")
+
+    request_id: str
+    status: RequestStatus
+    attempts: int = 0
+    hit_attempt: int | None = None
+    reason: str = ""
+
+    def encode(self) -> bytes:
+        return json.dumps(
+            {
+                "version": VERSION,
+                "request_id": self.request_id,
+                "status": self.status,
+                "attempts": self.attempts,
+                "hit_attempt": self.hit_attempt,
+                "reason": self.reason,
+            }
+        ).encode()
+
+    @classmethod
+    def decode(cls, payload: bytes | str) -> RequestResult:
+        """Raises: RequestError naming the field that is wrong."""
+        data = _load(payload, "result")
+        _check_fields(cls, cls.REQUIRED, data, "result")
+        if not isinstance(data["request_id"], str):
+            raise RequestError(f"result: request_id must be a string, got {data['request_id']!r}")
+        try:
+            status = RequestStatus(data["status"])
+        except ValueError as exc:
+            raise RequestError(f"result: unknown status {data['status']!r}") from exc
+        hit = data.get("hit_attempt")
+        return cls(
+            data["request_id"],
+            status,
+            _integer(data.get("attempts", 0), "attempts", "result"),
+            None if hit is None else _integer(hit, "hit_attempt", "result"),
+            str(data.get("reason", "")),
+        )
+
+
+def request_id_of(payload: bytes) -> str:
+    """The request_id of a request that failed to decode, if it has a readable one (else "")."""
+    try:
+        data = json.loads(payload)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return ""
+    request_id = data.get("request_id") if isinstance(data, dict) else None
+    return request_id if isinstance(request_id, str) else ""

@@ -1,0 +1,365 @@
+"""`CandidatePlanner` and `RetryLoop` in-process: a stand-in sampler over the shipped repertoire,
+a scripted robot, and the real forward model, ruckig retimer and python-fcl checker."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterable
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+from gpn_hil import shipped
+from gpn_hil.learning.generative.base import Samples
+from gpn_hil.motion.obstacles import BoxObstacle
+from gpn_hil.planning.planner import CandidatePlanner, Plan, RetryLoop, policy_key
+
+TARGET = np.array([1.0, -0.5])  # a densely covered part of the repertoire's landing area
+TAU = 0.1
+
+
+def off_target(dx: float, dy: float) -> np.ndarray:
+    return TARGET + np.array([dx, dy])
+
+
+# -- stand-ins -----------------------------------------------------------------------------------
+
+
+class NearestSampler:
+    """Behaves like a trained model: n policies drawn (by `seed`) among the `k` repertoire throws
+    that landed nearest the condition. Records every call."""
+
+    def __init__(self, policies: np.ndarray, landing: np.ndarray, k: int = 48) -> None:
+        self.policies, self.landing, self.k = policies, landing, k
+        self.calls: list[tuple[np.ndarray, int, int | None]] = []
+
+    def sample(self, conditions, n: int, seed: int | None = None) -> Samples:
+        condition = np.asarray(conditions, float).reshape(2)
+        self.calls.append((condition.copy(), n, seed))
+        nearest = np.argsort(np.linalg.norm(self.landing - condition, axis=1))[: self.k]
+        chosen = np.random.default_rng(seed).choice(nearest, size=n, replace=False)
+        return Samples(
+            self.policies[chosen][None], self.landing[chosen][None], np.zeros(1, dtype=bool)
+        )
+
+    @property
+    def conditions(self) -> list[np.ndarray]:
+        return [condition for condition, _, _ in self.calls]
+
+
+class FixedSampler:
+    """Always the same policies, whatever the condition or seed. Its `landing` is deliberately
+    wrong (all zeros): the planner must rank by its own forward model."""
+
+    def __init__(self, policies: np.ndarray) -> None:
+        self.policies = np.asarray(policies, float)
+
+    def sample(self, conditions, n: int, seed: int | None = None) -> Samples:
+        k = len(self.policies)
+        return Samples(self.policies[None], np.zeros((1, k, 2)), np.zeros(1, dtype=bool))
+
+
+Outcome = tuple[str, np.ndarray | None, str]
+
+
+class ScriptedRobot:
+    """An `execute` callable: attempt k gets the k-th scripted (outcome, observed, reason), or
+    `then(plan)` once the script is spent. Records the plans it was sent."""
+
+    def __init__(
+        self, script: Iterable[Outcome] = (), then: Callable[[Plan], Outcome] | None = None
+    ) -> None:
+        self.script = list(script)
+        self.then = then
+        self.plans: list[Plan] = []
+
+    def __call__(self, number: int, plan: Plan) -> tuple[int, str, np.ndarray | None, str]:
+        self.plans.append(plan)
+        if number <= len(self.script):
+            outcome, observed, reason = self.script[number - 1]
+        else:
+            assert self.then is not None, f"attempt {number} was not expected"
+            outcome, observed, reason = self.then(plan)
+        return 100 + number, outcome, observed, reason
+
+
+def lands_off_by(bias) -> Callable[[Plan], Outcome]:
+    """A world where every throw lands `bias` from where the forward model predicts."""
+    return lambda plan: ("miss", plan.predicted + np.asarray(bias, float), "")
+
+
+def lands_at(point) -> Callable[[Plan], Outcome]:
+    """A world where every throw lands at `point`, whatever was thrown."""
+    return lambda plan: ("miss", np.asarray(point, float), "")
+
+
+# -- fixtures ------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def repertoire() -> tuple[np.ndarray, np.ndarray]:
+    with np.load(shipped.REPERTOIRE) as data:
+        return data["policies"], data["landing"]
+
+
+@pytest.fixture
+def sampler(repertoire) -> NearestSampler:
+    return NearestSampler(*repertoire)
+
+
+@pytest.fixture
+def make_planner(model) -> Callable[..., CandidatePlanner]:
+    def make(sampler, **settings) -> CandidatePlanner:
+        settings = {"candidates": 8, "check_batch": 4, "rounds": 2, **settings}
+        return CandidatePlanner(sampler, model, **settings)
+
+    return make
+
+
+@pytest.fixture
+def make_loop(make_planner, sampler) -> Callable[..., RetryLoop]:
+    def make(execute, planner: CandidatePlanner | None = None, **settings) -> RetryLoop:
+        settings = {"target": TARGET, "tolerance": TAU, "max_attempts": 5, "seed": 0, **settings}
+        return RetryLoop(planner or make_planner(sampler), execute, **settings)
+
+    return make
+
+
+@pytest.fixture(scope="module")
+def spread(repertoire) -> np.ndarray:
+    """Six repertoire policies landing in different places, the one nearest TARGET not first."""
+    policies, landing = repertoire
+    picks = [
+        int(np.argmin(np.linalg.norm(landing - point, axis=1)))
+        for point in ((0.0, -1.5), (1.5, 0.0), (1.05, -0.45), (0.5, -1.5), (1.3, -0.8), (0.9, 0.2))
+    ]
+    return policies[picks]
+
+
+def _distance_order(forward, policies: np.ndarray, target: np.ndarray) -> np.ndarray:
+    predicted = forward.predict(policies).landing
+    return np.argsort(np.linalg.norm(predicted - target, axis=1))
+
+
+def _flight_blocker(forward, policy: np.ndarray) -> BoxObstacle:
+    """A box in the middle of `policy`'s predicted ball flight."""
+    prediction = forward.predict(policy[None])
+    middle = forward.ball_waypoints(prediction)[0, 16]
+    return BoxObstacle("blocker", tuple(middle), (0.15, 0.15, 0.15))
+
+
+# -- CandidatePlanner ----------------------------------------------------------------------------
+
+
+def test_plan_takes_the_candidate_predicted_nearest_the_target(
+    make_planner, spread, forward
+) -> None:
+    order = _distance_order(forward, spread, TARGET)
+    assert order[0] != 0  # the sampler's order is not the answer
+    planner = make_planner(FixedSampler(spread))
+    condition = off_target(0.2, 0.2)
+    plan = planner.plan(TARGET, condition, rng=np.random.default_rng(0))
+    assert plan is not None
+    np.testing.assert_array_equal(plan.throw.policy, spread[order[0]])
+    np.testing.assert_allclose(plan.predicted, forward.predict(spread[order[0]]).landing[0])
+    np.testing.assert_array_equal(plan.condition, condition)
+    assert (plan.considered, plan.refused) == (len(spread), 0)
+
+
+def test_plan_skips_excluded_candidates(make_planner, spread, forward) -> None:
+    order = _distance_order(forward, spread, TARGET)
+    planner = make_planner(FixedSampler(spread))
+    excluded = {policy_key(spread[order[0]]), policy_key(spread[order[1]])}
+    plan = planner.plan(TARGET, TARGET, excluded=excluded, rng=np.random.default_rng(0))
+    assert plan is not None
+    np.testing.assert_array_equal(plan.throw.policy, spread[order[2]])
+
+
+def test_plan_refuses_a_candidate_that_collides_with_a_known_obstacle(
+    make_planner, spread, forward
+) -> None:
+    order = _distance_order(forward, spread, TARGET)
+    best, second = spread[order[0]], spread[order[1]]
+    blocker = _flight_blocker(forward, best)
+    planner = make_planner(FixedSampler(spread))
+    clear = planner.plan(TARGET, TARGET, rng=np.random.default_rng(0))
+    np.testing.assert_array_equal(clear.throw.policy, best)
+
+    excluded: set[bytes] = set()
+    plan = planner.plan(TARGET, TARGET, (blocker,), excluded, np.random.default_rng(0))
+    assert plan is not None
+    np.testing.assert_array_equal(plan.throw.policy, second)
+    assert plan.refused == 1
+    assert excluded == {policy_key(best)}  # a colliding candidate is not checked again
+
+
+def test_plan_is_none_when_no_candidate_is_clear_of_the_obstacles(make_planner, spread, forward):
+    best = spread[_distance_order(forward, spread, TARGET)[0]]
+    planner = make_planner(FixedSampler(best[None]), rounds=3)
+    plan = planner.plan(TARGET, TARGET, (_flight_blocker(forward, best),), None, None)
+    assert plan is None
+
+
+def test_plan_samples_at_the_condition_with_seeds_from_the_rng(make_planner, sampler) -> None:
+    planner = make_planner(sampler, candidates=6)
+    condition = np.array([0.8, -0.4])
+    first = planner.plan(TARGET, condition, rng=np.random.default_rng(7))
+    again = planner.plan(TARGET, condition, rng=np.random.default_rng(7))
+    (c1, n1, seed1), (_, n2, seed2) = sampler.calls
+    np.testing.assert_array_equal(c1, condition)
+    assert n1 == n2 == 6 and seed1 == seed2
+    np.testing.assert_array_equal(first.throw.policy, again.throw.policy)
+
+
+# -- RetryLoop -----------------------------------------------------------------------------------
+
+
+def test_a_hit_on_the_first_attempt(make_loop) -> None:
+    robot = ScriptedRobot(then=lands_off_by((0.0, 0.0)))
+    reported = []
+    loop = make_loop(robot)
+    assert loop.run(reported.append) is True
+    (attempt,) = loop.attempts
+    assert reported == loop.attempts
+    assert attempt.outcome == "hit" and attempt.number == 1 and attempt.throw_id == 101
+    plan = robot.plans[0]
+    assert attempt.policy == plan.throw.policy.tolist()
+    assert attempt.predicted == attempt.observed == plan.predicted.tolist()
+    assert attempt.error_m == pytest.approx(np.linalg.norm(plan.predicted - TARGET))
+    assert attempt.error_m <= TAU
+    assert attempt.condition == TARGET.tolist()
+    json.dumps(asdict(attempt))  # plain lists and numbers, ready for planner/attempts
+
+
+def test_misses_shift_the_condition_until_a_hit(make_loop, sampler) -> None:
+    bias = np.array([0.25, 0.1])  # the model is off by a steady amount here
+    loop = make_loop(ScriptedRobot(then=lands_off_by(bias)))
+    assert loop.run() is True
+    outcomes = [a.outcome for a in loop.attempts]
+    assert outcomes[0] == "miss" and outcomes[-1] == "hit" and len(outcomes) <= 3, outcomes
+    first, second = loop.attempts[:2]
+    # after a miss the next condition is c + (target − observed)
+    expected = np.add(first.condition, TARGET - np.asarray(first.observed))
+    np.testing.assert_allclose(second.condition, expected)
+    np.testing.assert_allclose(second.condition, TARGET - bias, atol=0.1)
+    np.testing.assert_allclose(sampler.calls[-1][0], loop.attempts[-1].condition)
+    assert first.error_m > TAU >= loop.attempts[-1].error_m
+
+
+def test_without_adapt_the_condition_stays_the_target(make_loop, sampler) -> None:
+    loop = make_loop(ScriptedRobot(then=lands_off_by((0.25, 0.1))), adapt=False, max_attempts=4)
+    assert loop.run() is False
+    assert [a.outcome for a in loop.attempts] == ["miss"] * 4
+    assert all(a.condition == TARGET.tolist() for a in loop.attempts)
+    assert all(np.array_equal(c, TARGET) for c in sampler.conditions)
+
+
+@pytest.mark.parametrize(
+    ("offset", "step"),
+    [((2.0, 0.0), (-0.5, 0.0)), ((1.2, -1.6), (-0.3, 0.4))],
+    ids=["along-x", "diagonal"],
+)
+def test_the_condition_shift_is_capped_at_max_shift(make_loop, offset, step) -> None:
+    loop = make_loop(
+        ScriptedRobot(then=lands_at(off_target(*offset))), max_attempts=3, max_shift=0.5
+    )
+    assert loop.run() is False
+    conditions = np.array([a.condition for a in loop.attempts])
+    np.testing.assert_allclose(np.diff(conditions, axis=0), [step, step], atol=1e-12)
+    np.testing.assert_allclose(conditions[0], TARGET)
+
+
+def test_failed_policies_are_never_repeated_and_running_out_is_no_candidate(
+    make_planner, make_loop, spread, forward
+) -> None:
+    pool = spread[:3]
+    robot = ScriptedRobot(then=lands_at(off_target(1.0, 0.0)))
+    loop = make_loop(robot, make_planner(FixedSampler(pool)), max_attempts=6)
+    assert loop.run() is False
+    outcomes = [a.outcome for a in loop.attempts]
+    assert outcomes == ["miss", "miss", "miss", "no candidate"]
+    thrown = np.array([a.policy for a in loop.attempts[:3]])
+    # each pool policy once, best predicted first
+    np.testing.assert_array_equal(thrown, pool[_distance_order(forward, pool, TARGET)])
+    last = loop.attempts[-1]
+    assert last.policy is None and last.throw_id == 0 and "no sampled candidate" in last.reason
+    assert len(robot.plans) == 3
+
+
+def test_known_obstacle_blocking_everything_means_no_candidate(
+    make_planner, make_loop, spread, forward
+) -> None:
+    best = spread[_distance_order(forward, spread, TARGET)[0]]
+    robot = ScriptedRobot()
+    loop = make_loop(
+        robot,
+        make_planner(FixedSampler(best[None])),
+        obstacles=(_flight_blocker(forward, best),),
+    )
+    assert loop.run() is False
+    assert [a.outcome for a in loop.attempts] == ["no candidate"]
+    assert robot.plans == []  # nothing was thrown
+
+
+def test_collisions_and_blocked_balls_are_recorded_and_retried(make_loop) -> None:
+    robot = ScriptedRobot(
+        [
+            ("robot collision", None, "right_w1 touched obstacle/crate"),
+            ("ball blocked", off_target(0.05, 0.0), "stopped at 0.90 m height"),
+        ],
+        then=lands_at(off_target(0.02, 0.0)),
+    )
+    loop = make_loop(robot)
+    assert loop.run() is True
+    collision, blocked, hit = loop.attempts
+    assert (collision.outcome, collision.reason) == (
+        "robot collision",
+        "right_w1 touched obstacle/crate",
+    )
+    assert collision.observed is None and collision.error_m is None
+    # A ball blocked within τ of the target is no hit: only a landing counts.
+    assert blocked.outcome == "ball blocked" and blocked.error_m == pytest.approx(0.05)
+    assert blocked.reason == "stopped at 0.90 m height"
+    assert hit.outcome == "hit" and hit.error_m == pytest.approx(0.02)
+    # failures other than misses do not move the condition
+    assert all(a.condition == TARGET.tolist() for a in loop.attempts)
+    assert len({tuple(a.policy) for a in loop.attempts}) == 3
+
+
+def test_a_lost_driver_ends_the_loop(make_loop) -> None:
+    robot = ScriptedRobot(
+        [("miss", off_target(0.5, 0.0), ""), ("driver not responding", None, "no status for 1 s")]
+    )
+    loop = make_loop(robot, max_attempts=5)
+    assert loop.run() is False
+    assert [a.outcome for a in loop.attempts] == ["miss", "driver not responding"]
+    assert loop.attempts[-1].reason == "no status for 1 s"
+    assert len(robot.plans) == 2
+
+
+def test_the_budget_ends_the_loop(make_loop) -> None:
+    loop = make_loop(ScriptedRobot(then=lands_at(off_target(0.0, 0.3))), max_attempts=3)
+    assert loop.run() is False
+    assert [a.number for a in loop.attempts] == [1, 2, 3]
+    assert {a.outcome for a in loop.attempts} == {"miss"}
+
+
+def test_the_seed_makes_the_loop_repeatable(make_loop, make_planner, repertoire) -> None:
+    def run(seed: int) -> tuple[list[dict], list]:
+        sampler = NearestSampler(*repertoire)
+        loop = make_loop(
+            ScriptedRobot(then=lands_off_by((0.3, 0.0))),
+            make_planner(sampler),
+            tolerance=0.01,
+            max_attempts=3,
+            seed=seed,
+        )
+        loop.run()
+        return [asdict(a) for a in loop.attempts], [seed for _, _, seed in sampler.calls]
+
+    attempts, seeds = run(3)
+    assert run(3) == (attempts, seeds)
+    other_attempts, other_seeds = run(4)
+    assert other_seeds != seeds
+    assert [a["policy"] for a in other_attempts] != [a["policy"] for a in attempts]
