@@ -16,3 +16,6 @@ GPN = DATA_DIR / "gpn.pt"
 """The paper-schedule GPN checkpoint (`gpn-hil train --model gpn`, seed 0)."""
 FLOW = DATA_DIR / "flow.pt"
 """The conditional flow-matching checkpoint (`gpn-hil train --model flow`, seed 0)."""
+GPN_PHYSICS = DATA_DIR / "gpn_physics.pt"
+"""The GPN trained with the physics term ‖f(G(z, c)) − c‖ and a 1:1 update ratio (issue #15;
+`gpn-hil train --model gpn --physics-weight 3 --generator-steps 1 --epochs 300`, seed 0)."""

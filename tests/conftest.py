@@ -4,10 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
 from robot_emulator.world import BaxterEmulator
+
+# One intra-op thread for torch in the test process: CI runs the suite on two cores that are
+# busy with other work (and with the daemons the stack tests start), where threads only fight
+# each other; one small training took 7.5 s with two threads and 1.5 s with one. The training
+# tests compare runs with runs in the same process, so their results do not depend on it.
+torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

@@ -45,8 +45,9 @@ def run_demo(out: Path, fast: bool = False, model: str | None = None, seed: int 
             local_stack(fast=fast, model=model) as endpoint,
             open_session(connect=[endpoint]) as session,
         ):
+            # local_stack returns once the router routes to every daemon, and the operator
+            # waits for a matching subscriber before each put: no pause to let them connect.
             operator = Operator(session)
-            time.sleep(1.0)  # let every subscription reach the router
             operator.place_obstacles(ObstacleMap((WALL,)))
             print(
                 f"stack up on {endpoint} after {time.monotonic() - start:.1f} s; a 1 m wall "
@@ -72,7 +73,7 @@ def run_demo(out: Path, fast: bool = False, model: str | None = None, seed: int 
                 )
                 outcomes.append((number, name, result, path))
             operator.close()
-    except DaemonError as exc:
+    except (DaemonError, ConnectionError) as exc:  # a daemon down; no obstacle subscriber
         print(f"error: {exc}")
         return 1
     print("\noutcome:")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 import time
@@ -145,6 +146,7 @@ def _figure1(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from gpn_hil.cli.plots import plot_training
     from gpn_hil.learning.generative import family
     from gpn_hil.learning.generative.base import CheckpointError
     from gpn_hil.robot.baxter import BaxterModel
@@ -153,15 +155,28 @@ def _train(args: argparse.Namespace) -> int:
         policies, landing = data["policies"], data["landing"]
     landed = np.isfinite(landing).all(axis=1)
     chosen = family(args.model)
-    settings = {"epochs": args.epochs, "seed": args.seed, "batch_size": args.batch_size}
-    if args.generator_steps is not None:
-        settings["generator_steps"] = args.generator_steps
+    settings: dict[str, Any] = {
+        "epochs": args.epochs,
+        "seed": args.seed,
+        "batch_size": args.batch_size,
+    }
+    # Family-specific settings, given only when asked for (the config's defaults otherwise).
+    asked = {
+        "generator_steps": args.generator_steps,
+        "physics_weight": args.physics_weight,
+        "adversarial_loss": args.adversarial_loss,
+        "spectral_norm": args.spectral_norm or None,
+    }
+    settings.update({key: value for key, value in asked.items() if value is not None})
+    known = {f.name for f in dataclasses.fields(chosen.config)}
+    foreign = sorted(f"--{key.replace('_', '-')}" for key in settings if key not in known)
+    if foreign:
+        print(f"error: {', '.join(foreign)}: not settings of {args.model}", file=sys.stderr)
+        return 2
     try:
         config = chosen.config(**settings)
-    except TypeError:
-        print(
-            f"error: --generator-steps is not a setting of the {args.model} family", file=sys.stderr
-        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     trainer = chosen.trainer(policies[landed], landing[landed], config, BaxterModel())
     out = Path(args.out)
@@ -172,7 +187,7 @@ def _train(args: argparse.Namespace) -> int:
             print(f"error: {exc} (or pass --restart to overwrite it)", file=sys.stderr)
             return 2
         print(f"resuming {out} at epoch {trainer.epoch}")
-    trainer.train(checkpoint=out)
+    trainer.train(checkpoint=out, evaluate_every=args.evaluate_every)
     if not trainer.history:
         print("error: nothing trained (is --epochs above 0?)", file=sys.stderr)
         return 2
@@ -180,7 +195,10 @@ def _train(args: argparse.Namespace) -> int:
     losses = ", ".join(f"{k} {v:.4f}" for k, v in last.items() if k != "epoch")
     print(f"epoch {last['epoch']}: {losses}")
     _write_record(out, args, trainer)
-    print(f"wrote {out} and {out.with_suffix('.json')}")
+    curve = plot_training(
+        trainer.history, out.with_suffix(".png"), title=f"gpn-hil train --model {args.model}"
+    )
+    print(f"wrote {out}, {out.with_suffix('.json')} and {curve}")
     return 0
 
 
@@ -345,7 +363,9 @@ def _record(args: argparse.Namespace) -> int:
 
     stop = stop_on_signals()
     with open_session(args.connect, args.listen) as session:
-        recorder = Recorder(session, args.out)
+        recorder = Recorder(
+            session, args.out, on_first=lambda key: print(f"first message on /{key}", flush=True)
+        )
         print(f"recording every contract key to {args.out}; Ctrl-C stops", flush=True)
         stop.wait(args.duration)
         path = recorder.close()
@@ -536,6 +556,23 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         help="gpn only: generator updates per discriminator update (default: the paper's 20)",
     )
+    train.add_argument(
+        "--physics-weight",
+        type=float,
+        help="gpn only: weight of the policy's forward-model landing error ‖f(G(z, c)) − c‖, m "
+        "(default 0: the paper's Eq. 2)",
+    )
+    train.add_argument(
+        "--adversarial-loss", choices=("bce", "hinge"), help="gpn only: default bce (the paper's)"
+    )
+    train.add_argument("--spectral-norm", action="store_true", help="gpn only: spectral norm in D")
+    train.add_argument(
+        "--evaluate-every",
+        type=int,
+        default=25,
+        help="epochs between evaluations of landing RMSE and diversity by the forward model, "
+        "drawn in the training-curve PNG beside the checkpoint (25; 0: none)",
+    )
     train.add_argument("--seed", type=int, default=0, help="seed (0)")
     train.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")
     train.set_defaults(handler=_train)
@@ -626,7 +663,8 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Record the session's traffic (joint states, throws, ground truth, mocap frames, "
             "landing events, requests, attempts, results, ...) to an MCAP file that opens in "
-            "standard robotics viewers (ROS 2 schemas, CDR). Stops on Ctrl-C or --duration."
+            "standard robotics viewers (ROS 2 schemas, CDR). Prints a line when it records and "
+            "one per topic at its first message. Stops on Ctrl-C or --duration."
         ),
     )
     record.add_argument("--out", default="out/session.mcap", help="MCAP file to write")

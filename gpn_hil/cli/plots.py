@@ -209,3 +209,47 @@ def plot_attempts(
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def plot_training(history: list[dict[str, float]], path: Path, title: str = "") -> Path:
+    """Save the training curves of a generative model: its losses per epoch (left) and, where
+    evaluated, the forward model's landing RMSE and the flight diversity (right), so a
+    collapse of diversity or a stalled discriminator is seen at a glance.
+
+    Args:
+        history: `PolicyModelTrainer.history` (one record per epoch).
+        path: PNG file to write (parent folders are created).
+        title: figure title.
+    """
+    epochs = np.array([record["epoch"] for record in history])
+    losses = sorted({k for r in history for k in r if k != "epoch" and not k.startswith("eval_")})
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    for key in losses:
+        values = np.array([record.get(key, np.nan) for record in history], float)
+        left.plot(epochs, values, label=key)
+    if "d_loss" in losses:
+        left.axhline(np.log(2.0), color="gray", linestyle=":", label="BCE D at chance (ln 2)")
+    left.set_xlabel("epoch")
+    left.set_ylabel("loss (per epoch mean)")
+    left.set_yscale("symlog", linthresh=0.01)
+    left.grid(alpha=0.3)
+    left.legend(fontsize=8)
+    evaluated = [r for r in history if "eval_rmse_m" in r]
+    if evaluated:
+        at = [r["epoch"] for r in evaluated]
+        right.plot(at, [r["eval_rmse_m"] for r in evaluated], "o-", label="landing RMSE (m)")
+        right.plot(at, [r["eval_diversity_m"] for r in evaluated], "s-", label="diversity (m)")
+        right.legend(fontsize=8)
+    else:
+        right.text(0.5, 0.5, "not evaluated (--evaluate-every 0)", ha="center", va="center")
+    right.set_xlabel("epoch")
+    right.set_title("by the forward model, 25 targets × 10 samples (medians)", fontsize=9)
+    right.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

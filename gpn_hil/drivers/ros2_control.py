@@ -26,6 +26,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import zenoh
 
 from gpn_hil.drivers.configs import ConfigError
 from gpn_hil.drivers.joint_feed import JointFeed
@@ -157,8 +158,14 @@ class Ros2ControlDriver(RosArmDriver):
             self.keys["description"] = c.key(c.description_topic)
 
     def _declare(self) -> None:
-        self._command = self.session.declare_publisher(self.keys["command"])
-        self._gripper_out = self.session.declare_publisher(self.keys["gripper"])
+        # Commands to the robot are never dropped when the link is busy (zenoh's default drops
+        # on a full queue): a lost gripper command left the ball in the hand under load.
+        self._command = self.session.declare_publisher(
+            self.keys["command"], congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self._gripper_out = self.session.declare_publisher(
+            self.keys["gripper"], congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self._declared += [
             self._command,
             self._gripper_out,

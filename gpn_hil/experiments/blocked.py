@@ -185,7 +185,9 @@ def retry(
             return number, AttemptOutcome.MISS, out.landing[0], ""
 
         loop = RetryLoop(
-            CandidatePlanner(ctx.samplers[method], ctx.model, candidates=s.pool),
+            # The landed report's live loop: unrefined candidates (refinement is not yet a
+            # column of the experiments).
+            CandidatePlanner(ctx.samplers[method], ctx.model, candidates=s.pool, refine=False),
             execute,
             target,
             s.blocked_tau,

@@ -8,6 +8,11 @@
 `throw` publishes a `ThrowRequest` (`gpn_hil.interface.requests`), streams that request's
 `Attempt`s to `on_attempt` as the planner reports them, and returns the planner's
 `RequestResult`, or one with status "error" if no planner answers within the timeout.
+
+Neither sends into the void: `throw` first waits until a planner's request subscriber matches
+(an "error" result saying so if none does within `ready_timeout_s`), and `place_obstacles` until
+a subscriber of obstacle maps does (`ConnectionError` if none). No pause is needed after opening
+the session.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from gpn_hil.hil.stack import wait_until_matched
 from gpn_hil.interface import messages
 from gpn_hil.interface.requests import (
     Attempt,
@@ -36,10 +42,19 @@ logger = logging.getLogger(__name__)
 
 
 class Operator:
-    """Throw requests and world changes over an open zenoh session."""
+    """Throw requests and world changes over an open zenoh session.
 
-    def __init__(self, session) -> None:
+    Args:
+        session: an open zenoh session.
+        ready_timeout_s: how long `throw` waits for a planner, and `place_obstacles` for a
+            subscriber of obstacle maps, to be there at all.
+    """
+
+    def __init__(self, session, ready_timeout_s: float = 60.0) -> None:
         self.session = session
+        self.ready_timeout_s = ready_timeout_s
+        self._requests = session.declare_publisher(messages.REQUESTS_KEY)
+        self._obstacles = session.declare_publisher(messages.OBSTACLES_KEY)
         self._events: queue.Queue = queue.Queue()
         self._subscribers = [
             session.declare_subscriber(
@@ -51,8 +66,17 @@ class Operator:
         ]
 
     def place_obstacles(self, obstacles: ObstacleMap) -> None:
-        """Set the world's obstacles (the emulator places them; the tracker's cameras see them)."""
-        self.session.put(messages.OBSTACLES_KEY, json.dumps(obstacles.to_dict()).encode())
+        """Set the world's obstacles (the emulator places them; the tracker's cameras see them).
+
+        Raises:
+            ConnectionError: nothing subscribes to obstacle maps within `ready_timeout_s`.
+        """
+        if not wait_until_matched(self._obstacles, timeout=self.ready_timeout_s):
+            raise ConnectionError(
+                f"nothing subscribes to {messages.OBSTACLES_KEY} after "
+                f"{self.ready_timeout_s:.0f} s (are gpn-hil-driver and gpn-hil-tracker up?)"
+            )
+        self._obstacles.put(json.dumps(obstacles.to_dict()).encode())
 
     def throw(
         self,
@@ -76,9 +100,15 @@ class Operator:
             adapt,
             seed,
         )
-        self.session.put(messages.REQUESTS_KEY, request.encode())
-        attempts: list[Attempt] = []
         deadline = time.monotonic() + timeout_s
+        attempts: list[Attempt] = []
+        if not wait_until_matched(self._requests, timeout=min(self.ready_timeout_s, timeout_s)):
+            reason = (
+                f"no planner subscribes to {messages.REQUESTS_KEY} after "
+                f"{min(self.ready_timeout_s, timeout_s):.0f} s (is gpn-hil-planner up?)"
+            )
+            return RequestResult(request.request_id, RequestStatus.ERROR, reason=reason), attempts
+        self._requests.put(request.encode())
         result: RequestResult | None = None
         while result is None and time.monotonic() < deadline:
             message = self._next(request.request_id, timeout=0.2)
@@ -90,9 +120,11 @@ class Operator:
         if result is None:
             reason = f"no result from a planner within {timeout_s:.0f} s (is gpn-hil-planner up?)"
             return RequestResult(request.request_id, RequestStatus.ERROR, reason=reason), attempts
-        # Attempts and results travel on different keys, so the result can overtake the last
-        # attempts; collect those still on their way.
-        late = time.monotonic() + 2.0
+        # The planner puts each attempt before the result, and they arrive in that order, but
+        # on two keys: their callbacks run on separate threads (zenoh-python's default), so the
+        # result can overtake the last attempts here. Those have arrived; collect them (the
+        # time is a hang guard, in case one was lost).
+        late = time.monotonic() + 30.0
         while len(attempts) < result.attempts and time.monotonic() < late:
             message = self._next(request.request_id, timeout=0.1)
             if isinstance(message, Attempt):
@@ -120,5 +152,5 @@ class Operator:
         return result if result.request_id == request_id else None
 
     def close(self) -> None:
-        for subscriber in self._subscribers:
-            subscriber.undeclare()
+        for entity in (*self._subscribers, self._requests, self._obstacles):
+            entity.undeclare()

@@ -33,6 +33,7 @@ import time
 from typing import TYPE_CHECKING
 
 import numpy as np
+import torch
 
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import ExecutionOutcome
@@ -74,6 +75,8 @@ class PlannerDaemon:
         sampler: the generative model's sampler.
         candidates: policies sampled per round.
         landing_timeout_s: how long after the throw's end to wait for the tracker.
+        refine: refine the sampled candidates onto the target and clear of the known obstacles
+            (`CandidatePlanner`'s `refine`).
     """
 
     def __init__(
@@ -82,10 +85,13 @@ class PlannerDaemon:
         sampler: PolicySampler,
         candidates: int = 64,
         landing_timeout_s: float = 3.0,
+        refine: bool = False,
     ) -> None:
         self.session = session
         self.sampler = sampler
-        self.planner = CandidatePlanner(sampler, BaxterModel(), candidates=candidates)
+        self.planner = CandidatePlanner(
+            sampler, BaxterModel(), candidates=candidates, refine=refine
+        )
         self.landing_timeout_s = landing_timeout_s
         self.inbox: queue.Queue = queue.Queue()
         self._lock = threading.Condition()
@@ -210,6 +216,13 @@ def build_parser() -> argparse.ArgumentParser:
         "gpn_hil/data/gpn.pt)",
     )
     parser.add_argument("--candidates", type=int, default=64, help="samples per round (64)")
+    parser.add_argument(
+        "--refine",
+        action="store_true",
+        help="refine the sampled candidates onto the target and clear of the known obstacles "
+        "(gpn_hil.planning.refine); not yet the daemon's default: through the emulated "
+        "ros2_control arm every refined throw of the end-to-end test stopped at 1.4 m",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log every attempt")
     add_endpoint_arguments(parser)
     return parser
@@ -222,6 +235,9 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)
+    # One thread: a request samples 64 policies, too few to gain from more, and on busy cores
+    # torch's spinning worker threads took 50 ms (GPN) to 1.5 s (flow) against 0.9 ms on one.
+    torch.set_num_threads(1)
     try:
         sampler = load_sampler(args.model)
     except CheckpointError as exc:
@@ -229,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = stop_on_signals()
     with open_session(args.connect, args.listen) as session:
-        daemon = PlannerDaemon(session, sampler, args.candidates)
+        daemon = PlannerDaemon(session, sampler, args.candidates, refine=args.refine)
         print(f"gpn-hil-planner ({sampler.meta['model']}): ready", flush=True)
         while not stop.is_set():
             try:

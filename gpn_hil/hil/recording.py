@@ -35,10 +35,19 @@ class Recorder:
     Args:
         session: an open zenoh session.
         path: the .mcap file to write.
+        on_first: called with a key when its first message has been written (from zenoh's
+            thread), so that whoever waits for a recording to hold something waits for that
+            event rather than for a time.
     """
 
-    def __init__(self, session: zenoh.Session, path: str | Path) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        path: str | Path,
+        on_first: Callable[[str], None] | None = None,
+    ) -> None:
         self.path = Path(path)
+        self._on_first = on_first
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._temporary = self.path.with_name(f".{self.path.name}.partial")
         self._file = open(self._temporary, "wb")  # noqa: SIM115 (closed in close())
@@ -76,7 +85,9 @@ class Recorder:
             self._writer.add_message(
                 self._channels[key], log_time=now, data=sample.payload.to_bytes(), publish_time=now
             )
-            self.counts[key] = self.counts.get(key, 0) + 1
+            self.counts[key] = count = self.counts.get(key, 0) + 1
+        if count == 1 and self._on_first is not None:
+            self._on_first(key)
 
     def close(self) -> Path:
         """Stop recording and move the finished file into place."""

@@ -4,6 +4,12 @@ the end-to-end tests all start the stack this way.
 Every daemon is `python -m <module>` connected to one zenoh router on a loopback endpoint; each
 prints a line containing "ready" when it serves. Leaving the `running` block (or Ctrl-C) sends
 SIGINT, which every daemon handles by closing its zenoh session and exiting 0.
+
+Nothing here waits a fixed time for something to happen elsewhere: "ready" only says a daemon has
+declared its subscribers, not that the router has heard of them, so `local_stack` (and anyone
+about to put a message that must arrive) waits for the evidence instead: a message the daemon
+published after declaring them (`local_stack`), or a publisher that matches
+(`wait_until_matched`). `wait_for` polls a condition with a timeout meant as a hang guard only.
 """
 
 from __future__ import annotations
@@ -19,7 +25,11 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
+import zenoh
+
 from gpn_hil.drivers import BACKENDS
+from gpn_hil.interface import messages
+from gpn_hil.interface.bus import open_session
 
 
 def free_port() -> int:
@@ -142,14 +152,98 @@ def local_stack(
         stack.enter_context(running("gpn_hil.drivers.daemon", *driver_args, echo=echo))
         stack.enter_context(running("tracking.daemon", *connect, "-v", echo=echo))
         stack.enter_context(running("gpn_hil.hil.planner_daemon", *planner_args, echo=echo))
+        wait_until_serving(endpoint)
         yield endpoint
 
 
+def wait_until_serving(endpoint: str, timeout: float = 60.0) -> None:
+    """Return once the router on `endpoint` routes to the driver, the tracker and the planner.
+
+    Evidence, not a pause: the planner's subscriber of throw requests matches a publisher of
+    ours; then a driver status arrives (the driver publishes it after declaring all its
+    subscribers, and the router routed it after it knew the planner's subscriber of statuses,
+    declared before the planner's request subscriber: so the planner's session receives a
+    status before any request sent later); and a tracker status arrives (published after the
+    tracker declared its subscribers). Raises `DaemonError` if any of them is missing after
+    `timeout`.
+    """
+    deadline = time.monotonic() + timeout
+    with open_session(connect=[endpoint]) as session:
+        if not wait_until_matched(session, messages.REQUESTS_KEY, timeout):
+            raise DaemonError(f"no planner subscribes to {messages.REQUESTS_KEY} on {endpoint}")
+        heard = {
+            key: threading.Event()
+            for key in (messages.DRIVER_STATUS_KEY, messages.TRACKER_STATUS_KEY)
+        }
+        subscribers = [
+            session.declare_subscriber(key, _setter(event)) for key, event in heard.items()
+        ]
+        try:
+            for key, event in heard.items():
+                if not event.wait(max(deadline - time.monotonic(), 0.0)):
+                    raise DaemonError(f"nothing on {key} on {endpoint} within {timeout:.0f} s")
+        finally:
+            for subscriber in subscribers:
+                subscriber.undeclare()
+
+
+def _setter(event: threading.Event) -> Callable[[zenoh.Sample], None]:
+    """A subscriber callback that sets `event`."""
+    return lambda _: event.set()
+
+
 def wait_for(condition: Callable[[], object], timeout: float = 20.0, every: float = 0.05) -> bool:
-    """Poll `condition()` until it is true or `timeout` passes; its last value."""
+    """Poll `condition()` until it is true or `timeout` passes; its last value.
+
+    `timeout` is a hang guard: choose it so that a passing run never gets near it, on a busy
+    machine too (a condition that must hold "within 0.25 s" is a timing margin, not an event).
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if condition():
             return True
         time.sleep(every)
     return bool(condition())
+
+
+def wait_until_matched(
+    target: zenoh.Session | zenoh.Publisher, key: str | None = None, timeout: float = 20.0
+) -> bool:
+    """Wait until a publisher has a matching subscriber; whether it has one (False: `timeout`).
+
+    `target` is a publisher (`key` must then be None), or a session and the `key` to test: a
+    publisher on `key` that sees only other sessions' subscribers (`Locality.REMOTE`) is then
+    declared for the wait and undeclared after it.
+
+    What a match means: the subscriber's declaration has reached the router (or the peer this
+    session connects to), which has told this session about it, so a message this session puts
+    on `key` from now on reaches that subscriber. The subscriber's other declarations made before
+    it are known there too (one session's declarations travel one link, in order). This is what
+    to wait for instead of sleeping "to let subscriptions propagate". It says nothing about how
+    many subscribers there are: with several (the driver and the tracker both take obstacle
+    maps), wait for evidence of each (`wait_until_serving`). A publisher declared with the
+    default `allowed_destination` also matches this session's own subscribers.
+
+    Uses zenoh's matching API (`Publisher.matching_status`, `declare_matching_listener`).
+    """
+    if not isinstance(target, zenoh.Publisher):
+        if key is None:
+            raise TypeError("wait_until_matched(session, key): the key to test is missing")
+        publisher = target.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
+        try:
+            return wait_until_matched(publisher, timeout=timeout)
+        finally:
+            publisher.undeclare()
+    if key is not None:
+        raise TypeError("wait_until_matched(publisher): the publisher has its key already")
+    matched = threading.Event()
+    listener = target.declare_matching_listener(
+        lambda status: matched.set() if status.matching else None
+    )
+    try:
+        # The listener reports changes from its declaration on; a match from before shows here.
+        # (eclipse-zenoh 1.10's stubs call `matching_status` a bool; it is a MatchingStatus.)
+        status = target.matching_status
+        return bool(getattr(status, "matching", status)) or matched.wait(timeout)
+    finally:
+        listener.undeclare()

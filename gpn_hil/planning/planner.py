@@ -3,15 +3,21 @@
 `CandidatePlanner.plan` is one attempt's choice (ask/tell style, no I/O):
 
 1. sample n policies for the condition c from the generative model (GPN or flow);
-2. predict each landing with the forward model and order by distance to the *target*;
-3. drop every candidate that already failed (no repeats), then, best first, retime with ruckig
+2. beyond the paper, refine each onto the *target*, inside the joint range and clear of the
+   known obstacles (`gpn_hil.planning.refine.CandidateRefiner`; `refine=False` skips this);
+3. predict each landing with the forward model and order by distance to the *target* (refined
+   candidates on it to within the refiner's tolerance: those the refiner's proxies find clear
+   and in range first, the least changed first);
+4. drop every candidate that already failed (no repeats), then, best first, retime with ruckig
    and check with python-fcl against the known obstacles, in batches, until one passes.
 
 `RetryLoop` runs attempts until the ball lands within τ or the budget is spent. Beyond the paper,
 it learns from what the tracker saw: after a miss with an observed landing ℓ, the next condition
 is c + (target − ℓ), capped at `max_shift` per attempt. The model is asked for the throw that
 would land where the last one should have; a model that is off by a steady amount in some
-region is corrected within an attempt or two. `adapt=False` keeps c = target (the paper).
+region is corrected within an attempt or two. `adapt=False` keeps c = target (the paper). A
+refining planner puts every candidate onto the point it plans for, which would undo the shift,
+so the loop then plans for c as well: the forward model aims where the world was seen to need.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from gpn_hil.interface.requests import Attempt, AttemptOutcome
 from gpn_hil.motion.collision import CollisionChecker
 from gpn_hil.motion.obstacles import BoxObstacle
 from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
+from gpn_hil.planning.refine import CandidateRefiner
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
 
@@ -65,6 +72,8 @@ class CandidatePlanner:
         candidates: policies sampled per round.
         check_batch: candidates retimed and fcl-checked together.
         rounds: sampling rounds before giving up on a condition.
+        refine: refine the sampled candidates (`CandidateRefiner`) before ordering them;
+            False plans with the model's candidates as sampled.
     """
 
     def __init__(
@@ -74,10 +83,12 @@ class CandidatePlanner:
         candidates: int = 64,
         check_batch: int = 8,
         rounds: int = 3,
+        refine: bool = True,
     ) -> None:
         self.sampler = sampler
         self.model = model
         self.candidates, self.check_batch, self.rounds = candidates, check_batch, rounds
+        self.refiner = CandidateRefiner(model) if refine else None
         self.forward = ForwardModel(model)
         self.retimer = ThrowRetimer(model)
         self._checkers: dict[tuple, CollisionChecker] = {}
@@ -97,7 +108,17 @@ class CandidatePlanner:
         rng: np.random.Generator | None = None,
     ) -> Plan | None:
         """The best new candidate for `target` sampled at `condition`, or None if no sampled
-        candidate is executable and collision-free with the known `obstacles`."""
+        candidate is executable and collision-free with the known `obstacles`.
+
+        Args:
+            target: (2,) where the ball should land by the forward model, m; refined
+                candidates are moved onto it.
+            condition: (2,) what the generative model is asked for, m.
+            obstacles: the known boxes (fcl-checked; the refinement steers clear of them).
+            excluded: keys (`policy_key`) of candidates that failed; the ones that fail here
+                are added.
+            rng: seeds the sampling.
+        """
         excluded = excluded if excluded is not None else set()
         rng = rng or np.random.default_rng()
         checker = self._checker(tuple(obstacles))
@@ -105,10 +126,22 @@ class CandidatePlanner:
         for _ in range(self.rounds):
             samples = self.sampler.sample(condition, self.candidates, seed=int(rng.integers(2**31)))
             policies = samples.policies[0]
-            predicted = self.forward.predict(policies, validate=False).landing
-            error = np.linalg.norm(predicted - np.asarray(target), axis=1)
-            error[~np.isfinite(error)] = np.inf
-            order = [i for i in np.argsort(error) if policy_key(policies[i]) not in excluded]
+            if self.refiner is None:
+                predicted = self.forward.predict(policies, validate=False).landing
+                error = np.linalg.norm(predicted - np.asarray(target), axis=1)
+                error[~np.isfinite(error)] = np.inf
+                ranking = np.argsort(error)
+            else:
+                refinement = self.refiner.refine(policies, target, obstacles)
+                policies, predicted = refinement.policies, refinement.landing
+                error = np.where(np.isfinite(refinement.error), refinement.error, np.inf)
+                # Within the refiner's tolerance every candidate is on the target: try first
+                # those the proxies find clear and in range, and of them the least changed.
+                doubtful = (refinement.clearance < 0) | ~refinement.in_range
+                ranking = np.lexsort(
+                    (refinement.change, doubtful, np.maximum(error, self.refiner.tolerance))
+                )
+            order = [i for i in ranking if policy_key(policies[i]) not in excluded]
             considered += len(policies)
             for start in range(0, len(order), self.check_batch):
                 batch = order[start : start + self.check_batch]
@@ -166,7 +199,8 @@ class RetryLoop:
         excluded: set[bytes] = set()
         rng = np.random.default_rng(self.seed)
         for number in range(1, self.max_attempts + 1):
-            plan = self.planner.plan(target, condition, self.obstacles, excluded, rng)
+            aim = condition if self.planner.refiner is not None else target
+            plan = self.planner.plan(aim, condition, self.obstacles, excluded, rng)
             if plan is None:
                 attempt = Attempt(
                     number,

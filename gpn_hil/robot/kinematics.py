@@ -28,6 +28,13 @@ def axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
+def _read_only(array: np.ndarray) -> np.ndarray:
+    """A float copy that cannot be written, so callers of the public steps cannot bend the arm."""
+    copy = np.array(array, dtype=float)
+    copy.flags.writeable = False
+    return copy
+
+
 class ArmKinematics:
     """Forward kinematics of the chain base → right_gripper, vectorised over configurations.
 
@@ -39,16 +46,35 @@ class ArmKinematics:
         self.model = model
         base = model.base_transform()
         # Fold every run of fixed joints into the transform that precedes the next moving joint.
-        self._steps: list[tuple[np.ndarray, np.ndarray]] = []
+        steps: list[tuple[np.ndarray, np.ndarray]] = []
         pending = base
         for joint in model.chain:
             pending = pending @ joint.origin
             if joint.kind != "fixed":
                 if joint.kind not in ("revolute", "continuous"):
                     raise ValueError(f"{joint.name}: only revolute arm joints are supported")
-                self._steps.append((pending, joint.axis))
+                steps.append((_read_only(pending), _read_only(joint.axis)))
                 pending = np.eye(4)
-        self._tool_offset = pending  # last moving joint → right_gripper
+        self._steps = tuple(steps)
+        self._tool_offset = _read_only(pending)  # last moving joint → right_gripper
+
+    @property
+    def joint_steps(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """The chain as 7 steps, one per arm joint (s0 … w2), root first; read-only arrays.
+
+        Step i is (T_i, a_i): T_i (4, 4) the fixed transform from joint i − 1's moving frame (the
+        world frame for i = 0, so it includes the base placement) to joint i's frame, with every
+        fixed joint in between folded in, m; a_i (3,) the unit rotation axis in joint i's frame.
+        The pose after joint i is that before it times T_i times Rot(a_i, q_i). Any other model
+        of the arm (e.g. `gpn_hil.throw.torch_model`) builds on these, so there is one chain.
+        """
+        return self._steps
+
+    @property
+    def tool_offset(self) -> np.ndarray:
+        """(4, 4) fixed transform from the last arm joint's (w2's) moving frame to right_gripper;
+        read-only, m."""
+        return self._tool_offset
 
     def forward(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """Poses along the chain for configurations `q`.
@@ -67,14 +93,15 @@ class ArmKinematics:
         p = np.zeros((n, 3))
         origins = np.empty((n, 7, 3))
         axes = np.empty((n, 7, 3))
-        for i, (fixed, axis) in enumerate(self._steps):
+        for i, (fixed, axis) in enumerate(self.joint_steps):
             p = p + R @ fixed[:3, 3]
             R = R @ fixed[:3, :3]
             origins[:, i] = p
             axes[:, i] = R @ axis
             R = R @ axis_rotations(axis, q[:, i])
-        p = p + R @ self._tool_offset[:3, 3]
-        R = R @ self._tool_offset[:3, :3]
+        tool = self.tool_offset
+        p = p + R @ tool[:3, 3]
+        R = R @ tool[:3, :3]
         return {
             "tool_position": p,
             "tool_rotation": R,

@@ -2,7 +2,13 @@
 zenoh-bridge-ros2dds, against the pybullet Baxter impersonating each robot on its own wire.
 
 Real processes on loopback zenoh: router, emulated robot, driver daemon (and tracker and planner
-for the end-to-end runs). Nothing is mocked but the robot, and the robot is the emulator."""
+for the end-to-end runs). Nothing is mocked but the robot, and the robot is the emulator. The
+parts that need no process are test_real_arm_configs.py.
+
+The robot runs in real time, but no assertion here is about time: each waits for an event (a
+status, a result, a joint state with some property) under a hang guard a passing run never
+reaches, and "nothing more was sent" is judged by what arrived before later messages of the same
+sender, which travel the same links in order."""
 
 from __future__ import annotations
 
@@ -16,18 +22,12 @@ import numpy as np
 import pytest
 
 from gpn_hil import shipped
-from gpn_hil.drivers.baxter import BaxterConfig
-from gpn_hil.drivers.configs import ConfigError, config_from_dict
-from gpn_hil.drivers.description import limit_disagreements
-from gpn_hil.drivers.joint_feed import JointFeed
-from gpn_hil.drivers.ros2_control import Ros2ControlConfig
 from gpn_hil.hil.operator import Operator
-from gpn_hil.hil.stack import free_port, local_stack, running, wait_for
+from gpn_hil.hil.stack import free_port, local_stack, running, wait_for, wait_until_matched
 from gpn_hil.interface import messages, ros1
 from gpn_hil.interface.arm import throw_command
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.conformance import check_driver
-from gpn_hil.interface.messages import MessageError
 from gpn_hil.interface.requests import AttemptOutcome, RequestStatus
 from gpn_hil.interface.ros1 import baxter_keys
 from gpn_hil.motion.retiming import ThrowRetimer
@@ -36,64 +36,6 @@ from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 from robot_emulator.wire_robots import FAULTS_KEY
 
 pytestmark = pytest.mark.stack
-
-# -- the wire formats -----------------------------------------------------------------------------
-
-
-def test_ros1_messages_match_the_robot_packages():
-    # The md5 sums ROS 1 (and zenoh-bridge-ros1) check: those of baxter_common and common_msgs.
-    assert ros1.md5sum(ros1.JOINT_COMMAND) == "19bfec8434dd568ab3c633d187c36f2e"
-    assert ros1.md5sum(ros1.END_EFFECTOR_COMMAND) == "c003234e90416f2ca02ac7837c42cbb7"
-    assert ros1.md5sum(ros1.JOINT_STATE) == "3066dcd76a6cfaef579bd0f34173e9fd"
-    key = ros1.ros1_key("/robot/limb/right/joint_command", ros1.JOINT_COMMAND)
-    datatype, md5, topic = key.split("/", 2)
-    assert bytes.fromhex(datatype).decode() == "baxter_core_msgs/JointCommand"
-    assert md5 == "19bfec8434dd568ab3c633d187c36f2e"
-    assert topic == "robot/limb/right/joint_command"
-    command = ros1.message_type(ros1.JOINT_COMMAND)(
-        mode=ros1.POSITION_MODE, command=np.arange(7.0), names=list(RIGHT_ARM_JOINTS)
-    )
-    payload = ros1.encode(command)
-    # ROS 1 layout: int32 mode, then uint32 length + 7 float64, then the names.
-    assert payload[:4] == (1).to_bytes(4, "little") and payload[4:8] == (7).to_bytes(4, "little")
-    back = ros1.decode(payload, ros1.JOINT_COMMAND)
-    assert back.mode == 1 and back.command.tolist() == list(range(7))
-    assert list(back.names) == list(RIGHT_ARM_JOINTS)
-    with pytest.raises(MessageError):
-        ros1.decode(payload[:10], ros1.JOINT_COMMAND)
-
-
-def test_ros2_keys_follow_the_bridge():
-    config = Ros2ControlConfig(namespace="/lab1")
-    assert config.key("/joint_states") == "lab1/joint_states"
-    assert Ros2ControlConfig().key("/joint_trajectory_controller/joint_trajectory") == (
-        "joint_trajectory_controller/joint_trajectory"
-    )
-
-
-# -- configs --------------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize(
-    ("data", "message"),
-    [
-        ({"rate_hz": 50}, "rate_hz must be within 100–800 Hz"),
-        ({"mode": "TORQUE"}, "mode must be one of"),
-        ({"limb": "left"}, "limb must be 'right'"),
-        ({"rate": 100}, "unknown setting(s) ['rate']"),
-    ],
-)
-def test_bad_baxter_configs_are_refused(data, message):
-    with pytest.raises(ConfigError) as error:
-        config_from_dict(BaxterConfig, data, "baxter.json")
-    assert message in str(error.value) and "baxter.json" in str(error.value)
-
-
-def test_bad_ros2_config_is_refused():
-    with pytest.raises(ConfigError, match="joint_names needs 7 distinct names"):
-        config_from_dict(Ros2ControlConfig, {"joint_names": ["a"] * 7})
-    with pytest.raises(ConfigError, match="upper needs 7 finite numbers"):
-        config_from_dict(Ros2ControlConfig, {"upper": [1.0] * 6})
 
 
 def test_driver_daemon_refuses_a_bad_config_file(tmp_path):
@@ -112,46 +54,6 @@ def test_driver_daemon_refuses_a_bad_config_file(tmp_path):
     assert "bad driver config" in run.stderr and "rate_hz must be within 100–800 Hz" in run.stderr
 
 
-# -- the joint-state watch and the description check ----------------------------------------------
-
-
-def test_joint_feed_faults_and_recovers():
-    arm = tuple(RIGHT_ARM_JOINTS)
-    feed = JointFeed(arm, timeout_s=0.1, expected=(*arm, "head_pan"))
-    assert feed.fault() == "no joint states from the robot yet"
-    feed.update(1.0, [*arm, "head_pan"], np.arange(8.0), np.zeros(8))
-    assert feed.fault() is None
-    assert feed.latest()[1].tolist() == list(range(7))
-    feed.update(1.01, list(arm), [0.0] * 6 + [np.nan], [])
-    assert "NaN" in feed.fault()
-    assert feed.latest()[1].tolist() == list(range(7))  # the last good state is kept
-    feed.update(1.02, [*arm[:6], "right_w9"], np.zeros(7), [])
-    assert "missing ['right_w2']" in feed.fault() and "unknown ['right_w9']" in feed.fault()
-    feed.update(1.03, list(arm), np.ones(7), np.zeros(7))
-    assert feed.fault() is None
-    time.sleep(0.15)
-    assert "stopped" in feed.fault()
-
-
-def test_description_limits_are_compared(model):
-    urdf = source_urdf_path().read_text()
-    limits = model.limits
-    assert (
-        limit_disagreements(urdf, RIGHT_ARM_JOINTS, limits.lower, limits.upper, limits.velocity)
-        == []
-    )
-    wider = limits.upper.copy()
-    wider[1] += 0.2
-    problems = limit_disagreements(urdf, RIGHT_ARM_JOINTS, limits.lower, wider, limits.velocity)
-    assert len(problems) == 1 and problems[0].startswith(
-        "right_s1: upper limit 1.0470 on the robot"
-    )
-    missing = limit_disagreements(
-        urdf, ("nope", *RIGHT_ARM_JOINTS[1:]), limits.lower, limits.upper, limits.velocity
-    )
-    assert missing == ["nope: not a limited joint in the robot description"]
-
-
 # -- conformance, faults and start-up, per backend ------------------------------------------------
 
 BACKENDS = {
@@ -162,14 +64,22 @@ BACKENDS = {
 
 
 @contextlib.contextmanager
-def robot_and_driver(backend: str, config: dict | None, tmp_path, robot_args=()):
+def robot_and_driver(backend: str, config: dict | None, tmp_path, robot_args=(), driver_args=()):
+    """Router, emulated robot and driver daemon, `config` in the driver's config file.
+
+    Two settings are made for a busy machine, not for the robot: the driver waits up to 30 s
+    for the first joint states (a hang guard), and joint states count as stopped after 1 s of
+    silence rather than 0.1 s: the emulated robot is a Python process stepping physics in real
+    time, and on two loaded cores it misses its 100 Hz now and then (a throw "stopped: the
+    robot's joint states stopped: none for 0.11 s" was seen). Faults injected on purpose are
+    still seen, a second later.
+    """
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     connect = ["--connect", endpoint]
-    driver_args = ["--backend", backend, *connect, "-v"]
-    if config is not None:
-        path = tmp_path / f"{backend}.json"
-        path.write_text(json.dumps(config))
-        driver_args += ["--config", str(path)]
+    path = tmp_path / f"{backend}.json"
+    busy = {"startup_timeout_s": 30.0, "state_timeout_s": 1.0}
+    path.write_text(json.dumps({**busy, **(config or {})}))
+    driver_args = ["--backend", backend, *connect, "-v", "--config", str(path), *driver_args]
     with (
         running("gpn_hil.interface.router", "--listen", endpoint),
         running("robot_emulator.wire_robots", "--robot", backend, *robot_args, *connect),
@@ -190,35 +100,62 @@ def test_backend_conforms(name, model, tmp_path):
     backend, config = BACKENDS[name]
     with robot_and_driver(backend, config, tmp_path) as (session, driver, _):
         report = check_driver(session, _test_throw(model), model)
-    assert report.all_passed, f"\n{report}"
+    assert report.all_passed, f"\n{report}\ndriver's log, last lines:\n" + "\n".join(
+        driver.log[-40:]
+    )
     assert report.result("status idle").detail == f"idle ({backend})"
     assert sum("refused" in line for line in driver.log) >= 10
 
 
 class _Status:
-    def __init__(self, session) -> None:
+    """The driver's statuses and execution results, and the commands on `command_key` (the
+    driver's to the robot), as they arrive.
+
+    One subscriber takes them all: zenoh-python runs each subscriber's callback on a thread of
+    its own, so only one subscriber sees messages on different keys in their order of arrival.
+    The driver's messages arrive in the order it sent them (one link to the router, one from
+    it), so `commands_at_result[i]`, the commands counted when result i arrived, are all it
+    sent before that result.
+    """
+
+    def __init__(self, session, command_key: str | None = None) -> None:
         self.latest = None
+        self.statuses = 0
         self.results = []
-        self._subscribers = [
-            session.declare_subscriber(messages.DRIVER_STATUS_KEY, self._on_status),
-            session.declare_subscriber(messages.EXECUTION_KEY, self._on_result),
-        ]
+        self.commands = 0
+        self.commands_at_result: list[int] = []
+        self._command_key = command_key
+        self._subscriber = session.declare_subscriber("**", self._on_sample)
 
-    def _on_status(self, sample) -> None:
-        self.latest = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus")
-
-    def _on_result(self, sample) -> None:
-        self.results.append(
-            messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/ExecutionResult")
-        )
+    def _on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        if key == messages.DRIVER_STATUS_KEY:
+            payload, kind = sample.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus"
+            self.latest = messages.decode(payload, kind)
+            self.statuses += 1
+        elif key == messages.EXECUTION_KEY:
+            self.commands_at_result.append(self.commands)
+            payload, kind = sample.payload.to_bytes(), "gpn_hil_msgs/msg/ExecutionResult"
+            self.results.append(messages.decode(payload, kind))
+        elif key == self._command_key:
+            self.commands += 1
 
     def close(self) -> None:
-        for subscriber in self._subscribers:
-            subscriber.undeclare()
+        self._subscriber.undeclare()
 
 
 def _inject(session, fault: str) -> None:
     session.put(FAULTS_KEY, json.dumps({"joint_states": fault}).encode())
+
+
+def _heartbeat_until(heartbeat, condition, timeout: float) -> bool:
+    """Keep the planner's heartbeat going (every 20 ms) until `condition()`; whether it held."""
+
+    def beat_then_check() -> object:
+        heartbeat.put(messages.encode(messages.header(time.time())))
+        return condition()
+
+    return wait_for(beat_then_check, timeout, every=0.02)
 
 
 @pytest.mark.parametrize("backend", ["baxter", "ros2_control"])
@@ -229,54 +166,58 @@ def test_bad_joint_states_fault_the_driver_and_nothing_is_sent(backend, model, t
         if backend == "baxter"
         else "joint_trajectory_controller/joint_trajectory"
     )
-    with robot_and_driver(backend, None, tmp_path) as (session, _, _):
-        status = _Status(session)
-        sent: list[float] = []
-        commands = session.declare_subscriber(command_key, lambda s: sent.append(time.monotonic()))
+    # The heartbeats below come from this (busy) test process; a watchdog of 30 s keeps their
+    # pace out of a test about joint-state faults.
+    with robot_and_driver(backend, None, tmp_path, driver_args=["--watchdog", "30"]) as (
+        session,
+        _,
+        _,
+    ):
+        status = _Status(session, command_key)
         heartbeat = session.declare_publisher(messages.HEARTBEAT_KEY)
         try:
             assert wait_for(lambda: status.latest is not None and status.latest.state == "idle")
+            assert wait_until_matched(session, FAULTS_KEY, 30)
             for fault, reason in (
                 ("silent", "joint states stopped"),
                 ("nan", "NaN"),
                 ("renamed", "unexpected joint names"),
             ):
                 _inject(session, fault)
-                assert wait_for(lambda: status.latest.state == "fault", 3.0), fault
-                assert reason in status.latest.reason
+                # By its reason: a busy machine may add a passing fault of its own.
+                assert wait_for(
+                    lambda r=reason: status.latest.state == "fault" and r in status.latest.reason,
+                    30,
+                ), (fault, status.latest)
                 before = status.latest.rejected
                 session.put(
                     messages.THROW_KEY, messages.encode(throw_command(1, trajectory, release))
                 )
-                assert wait_for(lambda b=before: status.latest.rejected > b, 3.0)
+                assert wait_for(lambda b=before: status.latest.rejected > b, 30)
                 assert "fault" in status.latest.reason
                 _inject(session, "normal")
-                assert wait_for(lambda: status.latest.state == "idle", 3.0), fault
-            assert not sent  # no command ever went to the robot
-            # Mid-throw: the states stop; the throw ends with the reason and nothing more is sent.
+                assert wait_for(lambda: status.latest.state == "idle", 30), fault
+            # No command ever went to the robot: one would have arrived before the statuses
+            # that followed it.
+            assert status.commands == 0
+            # Mid-throw: once the throw's first commands arrive, the states stop; the throw ends
+            # with the reason and nothing more is sent.
             session.put(messages.THROW_KEY, messages.encode(throw_command(2, trajectory, release)))
-            start = time.monotonic()
-            while time.monotonic() - start < 0.6:
-                heartbeat.put(messages.encode(messages.header(time.time())))
-                time.sleep(0.02)
+            assert _heartbeat_until(heartbeat, lambda: status.commands, 30), "it never started"
             _inject(session, "silent")
-            faulted = time.monotonic()
-            while not status.results and time.monotonic() - faulted < 5.0:
-                heartbeat.put(messages.encode(messages.header(time.time())))
-                time.sleep(0.02)
-            assert status.results and status.results[-1].outcome == "stopped"
+            assert _heartbeat_until(heartbeat, lambda: status.results, 60)
+            assert status.results[-1].outcome == "stopped"
             assert "robot fault" in status.results[-1].reason
-            assert sent, "the throw was started"
-            # Anything after the fault was already on its way (the driver's staleness timeout,
-            # 0.1 s, plus one loop tick).
-            assert max(sent) - faulted < 0.25, max(sent) - faulted
-            time.sleep(0.5)
-            late = [t for t in sent if t - faulted > 0.25]
-            assert not late
+            # The commands that arrived before the result are all there ever were: a later one
+            # would arrive before the driver's later statuses (a second of them, here).
+            at_result = status.commands_at_result[-1]
+            assert at_result > 0, "the throw was started"
+            later = status.statuses
+            assert wait_for(lambda: status.statuses >= later + 10, 30)
+            assert status.commands == at_result, (status.commands, at_result)
             _inject(session, "normal")
-            assert wait_for(lambda: status.latest.state == "idle", 3.0)
+            assert wait_for(lambda: status.latest.state == "idle", 30)
         finally:
-            commands.undeclare()
             heartbeat.undeclare()
             status.close()
 
@@ -317,10 +258,17 @@ def test_driver_refuses_a_robot_whose_limits_or_names_disagree(tmp_path):
 
 
 def test_emulated_baxter_holds_when_commands_stop():
-    """The emulation obeys Baxter's command timeout: no command for 0.2 s, the arm holds."""
+    """The emulation obeys Baxter's command timeout: no command for 0.2 s, the arm holds.
+
+    The commands are VELOCITY commands (s0 at 0.8 rad/s), which the emulation integrates: an arm
+    that did not hold would go on turning after the last one. The test goes by what the joint
+    states show, not by how long anything took: it commands until s0 has moved 0.1 rad, goes
+    silent, waits for the arm to stand still (10 states in a row with no joint faster than
+    0.01 rad/s) and then checks it stays put over the next 50 states.
+    """
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = baxter_keys("right")
-    states: list[np.ndarray] = []
+    states: list[tuple[np.ndarray, np.ndarray]] = []  # (positions, velocities) of the arm
     with (
         running("gpn_hil.interface.router", "--listen", endpoint),
         running("robot_emulator.wire_robots", "--robot", "baxter", "--connect", endpoint),
@@ -330,37 +278,50 @@ def test_emulated_baxter_holds_when_commands_stop():
 
         def on_state(sample) -> None:
             msg = ros1.decode(sample.payload.to_bytes(), ros1.JOINT_STATE)
-            states.append(np.array([msg.position[list(msg.name).index(n)] for n in names]))
+            index = [list(msg.name).index(n) for n in names]
+            states.append((np.asarray(msg.position)[index], np.asarray(msg.velocity)[index]))
 
         subscriber = session.declare_subscriber(keys["states"], on_state)
         command = session.declare_publisher(keys["command"])
-        assert wait_for(lambda: len(states) > 5)
-        start = states[-1].copy()
-        # Command s0 towards +0.4 rad at 0.8 rad/s for 0.3 s, as a driver would, then go silent.
-        began = time.monotonic()
-        while (t := time.monotonic() - began) < 0.3:
-            target = start.copy()
-            target[0] += 0.8 * t
-            msg = ros1.message_type(ros1.JOINT_COMMAND)(
-                mode=ros1.POSITION_MODE, command=target, names=names
+        assert wait_for(lambda: len(states) > 5, 60)
+        assert wait_until_matched(command, timeout=30)
+        start = states[-1][0].copy()
+        velocity = np.zeros(7)
+        velocity[0] = 0.8
+        turn = ros1.encode(
+            ros1.message_type(ros1.JOINT_COMMAND)(
+                mode=ros1.VELOCITY_MODE, command=velocity, names=names
             )
-            command.put(ros1.encode(msg))
-            time.sleep(0.01)
-        time.sleep(0.5)  # past the 0.2 s timeout
-        held = states[-1].copy()
-        time.sleep(0.5)
+        )
+
+        def command_then_moved() -> bool:
+            command.put(turn)  # every 10 ms, as a driver would; a late one only pauses the arm
+            return states[-1][0][0] - start[0] > 0.1
+
+        assert wait_for(command_then_moved, 30, every=0.01), "the arm did not follow"
+        # Silence from here on.
+        silent_from = len(states)
+
+        def standing_still() -> bool:
+            latest = states[silent_from:][-10:]
+            return len(latest) == 10 and all(np.abs(qd).max() < 0.01 for _, qd in latest)
+
+        assert wait_for(standing_still, 30), states[-1]
+        held_at = len(states)
+        held = states[held_at - 1][0].copy()
+        assert wait_for(lambda: len(states) >= held_at + 50, 30)
+        after = np.array([q for q, _ in states[held_at : held_at + 50]])
         subscriber.undeclare()
         command.undeclare()
     assert held[0] - start[0] > 0.1  # it followed the commands
-    assert np.abs(states[-1] - held).max() < 0.01  # and then held still
+    assert np.abs(after - held).max() < 0.01  # and then held still
 
 
 @pytest.mark.parametrize("backend", ["baxter", "ros2_control"])
 def test_planner_driver_robot_tracker_landing(backend):
     """planner → driver → emulated robot on its wire → tracker → landing, retry until hit."""
     with local_stack(backend=backend) as endpoint, open_session(connect=[endpoint]) as session:
-        operator = Operator(session)
-        time.sleep(1.0)
+        operator = Operator(session)  # local_stack and Operator wait for the subscriptions
         try:
             result, attempts = operator.throw((1.2, -1.0), 0.15, 5, seed=0)
         finally:
@@ -371,20 +332,19 @@ def test_planner_driver_robot_tracker_landing(backend):
     assert final.observed is not None  # the tracker's landing, attributed to this throw
 
 
-def test_shipped_driver_configs_load():
-    from pathlib import Path
-
-    from gpn_hil.drivers.configs import load_config
-
-    deploy = Path(__file__).resolve().parents[2] / "deploy"
-    assert load_config(BaxterConfig, deploy / "baxter.json") == BaxterConfig()
-    ros2 = load_config(Ros2ControlConfig, deploy / "ros2_control.json")
-    assert ros2.joint_names == RIGHT_ARM_JOINTS and ros2.description_topic == "/robot_description"
-
-
 def test_home_cli_brings_a_stopped_arm_back(model, tmp_path):
     trajectory, release = _test_throw(model)
-    with robot_and_driver("baxter", None, tmp_path) as (session, _, endpoint):
+
+    def off_start() -> float:
+        return float(np.abs(states[-1] - model.start_pose).max()) if states else 0.0
+
+    # A 1 s watchdog: this busy test process's heartbeats may pause for a while, and the throw
+    # (2.3 s) is still under way when it fires after they stop.
+    with robot_and_driver("baxter", None, tmp_path, driver_args=["--watchdog", "1.0"]) as (
+        session,
+        driver,
+        endpoint,
+    ):
         status = _Status(session)
         states: list[np.ndarray] = []
         joint_states = session.declare_subscriber(
@@ -393,14 +353,17 @@ def test_home_cli_brings_a_stopped_arm_back(model, tmp_path):
                 messages.decode(s.payload.to_bytes(), "sensor_msgs/msg/JointState").position
             ),
         )
+        heartbeat = session.declare_publisher(messages.HEARTBEAT_KEY)
         try:
             assert wait_for(lambda: status.latest is not None and status.latest.state == "idle")
-            # No heartbeat: the watchdog stops the throw 0.25 s in, away from the start pose.
+            # Heartbeats until the arm is seen away from the start pose, then none: the
+            # watchdog stops the throw there.
             session.put(messages.THROW_KEY, messages.encode(throw_command(3, trajectory, release)))
-            assert wait_for(lambda: bool(status.results), 10.0)
+            moved = _heartbeat_until(heartbeat, lambda: off_start() > 0.02, 30)
+            assert moved, f"it never moved: {status.latest}\n" + "\n".join(driver.log[-30:])
+            assert wait_for(lambda: bool(status.results), 30)
             assert "watchdog" in status.results[-1].reason
-            time.sleep(0.3)
-            assert np.abs(states[-1] - model.start_pose).max() > 0.02
+            assert off_start() > 0.02  # it holds where it stopped
             run = subprocess.run(
                 [sys.executable, "-m", "gpn_hil.cli", "home", "--connect", endpoint],
                 capture_output=True,
@@ -409,8 +372,10 @@ def test_home_cli_brings_a_stopped_arm_back(model, tmp_path):
             )
             assert run.returncode == 0, run.stdout + run.stderr
             assert "the arm is at the start pose" in run.stdout
-            assert np.abs(states[-1] - model.start_pose).max() < 0.02
+            # The command saw it there; our own subscriber sees it too, sooner or later.
+            assert wait_for(lambda: off_start() < 0.02, 30), off_start()
         finally:
+            heartbeat.undeclare()
             joint_states.undeclare()
             status.close()
 
@@ -423,9 +388,16 @@ def test_baxter_driver_refuses_a_robot_with_other_joint_names():
         running("robot_emulator.wire_robots", "--robot", "baxter", *connect),
         open_session(connect=[endpoint]) as session,
     ):
-        time.sleep(0.5)
+        names: list[list[str]] = []
+        states = session.declare_subscriber(
+            baxter_keys("right")["states"],
+            lambda s: names.append(list(ros1.decode(s.payload.to_bytes(), ros1.JOINT_STATE).name)),
+        )
+        assert wait_until_matched(session, FAULTS_KEY, 30)
         _inject(session, "renamed")
-        time.sleep(0.3)
+        # The fault has reached the robot once its joint states carry the wrong name.
+        assert wait_for(lambda: names and "right_shoulder0" in names[-1], 30), names[-1:]
+        states.undeclare()
         run = subprocess.run(
             [sys.executable, "-m", "gpn_hil.drivers.daemon", "--backend", "baxter", *connect],
             capture_output=True,

@@ -5,15 +5,22 @@ mid-throw."""
 from __future__ import annotations
 
 import json
+import signal
 import threading
-import time
 
 import numpy as np
 import pytest
 
 from gpn_hil.cli.demo import WALL
 from gpn_hil.hil.operator import Operator
-from gpn_hil.hil.stack import DaemonError, free_port, local_stack, running, wait_for
+from gpn_hil.hil.stack import (
+    DaemonError,
+    free_port,
+    local_stack,
+    running,
+    wait_for,
+    wait_until_matched,
+)
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.requests import AttemptOutcome, RequestStatus
@@ -26,11 +33,12 @@ BEHIND_THE_WALL = (1.2, -1.0)
 
 @pytest.fixture(scope="module")
 def stack():
+    # local_stack returns once the router routes to every daemon; the operator waits for a
+    # matching subscriber before each put. The wall reaches the driver and the tracker before
+    # the first request (one link, in order), so nothing needs a pause.
     with local_stack(fast=True) as endpoint, open_session(connect=[endpoint]) as session:
         operator = Operator(session)
-        time.sleep(1.0)
         operator.place_obstacles(ObstacleMap((WALL,)))
-        time.sleep(0.3)
         yield session, operator, endpoint
         operator.close()
 
@@ -42,7 +50,9 @@ def test_retry_until_hit_around_an_unknown_wall(stack) -> None:
     assert result.status == RequestStatus.HIT, (result, attempts)
     outcomes = [a.outcome for a in attempts]
     blocked = AttemptOutcome.BALL_BLOCKED
-    assert blocked in outcomes[:-1] and outcomes[-1] == AttemptOutcome.HIT, outcomes
+    assert blocked in outcomes[:-1] and outcomes[-1] == AttemptOutcome.HIT, [
+        (a.outcome, a.reason) for a in attempts
+    ]
     assert seen == attempts  # reported as they happened, in order
     policies = {tuple(a.policy) for a in attempts}
     assert len(policies) == len(attempts)  # never the same candidate twice
@@ -86,9 +96,13 @@ def test_bad_requests_get_an_error_result(stack, payload: bytes, reason: str) ->
     subscriber = session.declare_subscriber(
         messages.RESULTS_KEY, lambda s: results.append(json.loads(s.payload.to_bytes()))
     )
-    time.sleep(0.2)
-    session.put(messages.REQUESTS_KEY, payload)
-    assert wait_for(lambda: results, 10)
+    # The subscriber was declared before the request goes out on the same link: the router
+    # knows it before the planner can answer.
+    requests = session.declare_publisher(messages.REQUESTS_KEY)
+    assert wait_until_matched(requests)
+    requests.put(payload)
+    assert wait_for(lambda: results, 30)
+    requests.undeclare()
     subscriber.undeclare()
     assert results[0]["status"] == "error" and reason in results[0]["reason"], results
 
@@ -110,11 +124,15 @@ def test_killing_the_driver_mid_throw_is_reported_and_a_restart_recovers() -> No
                 messages.decode(s.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus").state
             ),
         )
+        # The planner's status subscriber (declared before its request subscriber) is at the
+        # router before any driver runs: every status we see from now on reached the planner's
+        # session too, before any request we send after seeing it.
+        assert wait_until_matched(session, messages.REQUESTS_KEY, 60)
         with (
             pytest.raises(DaemonError, match="exited -9"),  # killed, on purpose
             running("gpn_hil.drivers.daemon", *connect) as driver,  # real time: 2-3 s a throw
         ):
-            time.sleep(1.0)
+            assert wait_for(lambda: "idle" in statuses, 60)
             done = {}
 
             def throw() -> None:
@@ -122,15 +140,17 @@ def test_killing_the_driver_mid_throw_is_reported_and_a_restart_recovers() -> No
 
             worker = threading.Thread(target=throw)
             worker.start()
-            assert wait_for(lambda: "executing" in statuses, 20)
+            assert wait_for(lambda: "executing" in statuses, 60)
             driver.kill()
-            worker.join(timeout=30)
+            worker.join(timeout=120)
         result, attempts = done["result"]
         assert result.status == RequestStatus.MISS, attempts
         assert attempts[-1].outcome == AttemptOutcome.DRIVER_LOST, attempts
+        seen = len(statuses)
         with running("gpn_hil.drivers.daemon", *connect, "--fast"):
-            time.sleep(1.0)
-            result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=1, timeout_s=60)
+            # A status of the new driver: the planner has it before the request below.
+            assert wait_for(lambda: "idle" in statuses[seen:], 60)
+            result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=1, timeout_s=120)
         assert result.status == RequestStatus.HIT
         operator.close()
 
@@ -157,9 +177,8 @@ def test_up_brings_the_stack_up_and_shuts_it_down_on_ctrl_c() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with running("gpn_hil.cli", "up", "--endpoint", endpoint, "--fast", ready="stack up") as up:
         with open_session(connect=[endpoint]) as session:
-            operator = Operator(session)
-            time.sleep(1.0)
-            result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=2, timeout_s=60)
+            operator = Operator(session)  # "stack up" comes after local_stack's checks
+            result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=2, timeout_s=120)
             operator.close()
         assert result.status == RequestStatus.HIT
     assert up.returncode == 0 and "stack stopped" in up.log[-1]
@@ -171,28 +190,54 @@ def test_a_session_is_recorded_to_mcap_and_replayed(stack, tmp_path) -> None:
 
     from mcap.reader import make_reader
 
-    _, operator, endpoint = stack
+    session, operator, endpoint = stack
     path = tmp_path / "session.mcap"
     cli = [sys.executable, "-m", "gpn_hil.cli"]
-    record = subprocess.Popen(
-        [*cli, "record", "--out", str(path), "--duration", "6", "--connect", endpoint],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    time.sleep(1.5)
-    result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=3)
-    assert result.status == RequestStatus.HIT
-    out, _ = record.communicate(timeout=30)
-    assert record.returncode == 0 and "wrote" in out
-    with open(path, "rb") as handle:
-        topics = {channel.topic for _, channel, _ in make_reader(handle).iter_messages()}
-    for topic in (
+    expected = (
         "/robot/right_arm/throw",
         "/robot/joint_states",
         "/tracking/frames",
         "/tracking/landing",
         "/planner/results",
-    ):
+    )
+    record = subprocess.Popen(
+        [*cli, "record", "--out", str(path), "--connect", endpoint],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    lines: list[str] = []
+
+    def follow() -> None:
+        assert record.stdout is not None  # stdout=PIPE
+        for line in record.stdout:
+            lines.append(line.rstrip("\n"))
+
+    reader = threading.Thread(target=follow, daemon=True)
+    reader.start()
+    try:
+        assert wait_for(lambda: any("recording every contract key" in x for x in lines), 60)
+        # The recorder declares its subscribers in KEY_TYPES order, planner/results last, and
+        # it is the only other session here that subscribes to results: once a publisher of
+        # ours matches, the router knows all its subscriptions (one link, in order).
+        assert list(messages.KEY_TYPES)[-1] == messages.RESULTS_KEY
+        assert wait_until_matched(session, messages.RESULTS_KEY, 60)
+        result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=3)
+        assert result.status == RequestStatus.HIT
+
+        # Stop it once it has written a message on each topic (it says so), not after a time.
+        def missing() -> list[str]:
+            return [t for t in expected if f"first message on {t}" not in lines]
+
+        assert wait_for(lambda: not missing(), 60), (missing(), lines)
+    finally:
+        if record.poll() is None:
+            record.send_signal(signal.SIGINT)
+        record.wait(timeout=60)
+        reader.join(timeout=60)
+    assert record.returncode == 0 and any("wrote" in x for x in lines), lines
+    with open(path, "rb") as handle:
+        topics = {channel.topic for _, channel, _ in make_reader(handle).iter_messages()}
+    for topic in expected:
         assert topic in topics, topics
     replayed = subprocess.run(
         [*cli, "replay", str(path), "--speed", "50", "--connect", endpoint],

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +10,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from gpn_hil.hil.recording import Recorder, replay
-from gpn_hil.hil.stack import free_port, wait_for
+from gpn_hil.hil.stack import free_port, wait_for, wait_until_matched
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import joint_state_msg
 from gpn_hil.interface.bus import open_session
@@ -24,14 +23,21 @@ def test_record_then_decode_with_mcap_ros2_then_replay(tmp_path: Path) -> None:
     state = messages.encode(joint_state_msg(12.5, RIGHT_ARM_JOINTS, np.arange(7) / 10, np.zeros(7)))
     attempt = json.dumps({"version": 1, "number": 1, "outcome": "hit"}).encode()
     with open_session(listen=[endpoint]) as hub, open_session(connect=[endpoint]) as publisher:
-        recorder = Recorder(hub, path)
-        time.sleep(0.5)
+        first: list[str] = []
+        recorder = Recorder(hub, path, on_first=first.append)
+        states = publisher.declare_publisher(messages.JOINT_STATES_KEY)
+        attempts = publisher.declare_publisher(messages.ATTEMPTS_KEY)
+        assert wait_until_matched(states) and wait_until_matched(attempts)
         for _ in range(3):
-            publisher.put(messages.JOINT_STATES_KEY, state)
-        publisher.put(messages.ATTEMPTS_KEY, attempt)
+            states.put(state)
+        attempts.put(attempt)
         publisher.put("not/a/contract/key", b"ignored")
-        assert wait_for(lambda: sum(recorder.counts.values()) == 4, 5)
+        assert wait_for(lambda: sum(recorder.counts.values()) == 4, 30)
+        states.undeclare()
+        attempts.undeclare()
         recorder.close()
+    # One subscriber per key, each with its own callback thread: no order across keys.
+    assert sorted(first) == sorted([messages.JOINT_STATES_KEY, messages.ATTEMPTS_KEY])
     assert not list(tmp_path.glob(".*partial"))
     with open(path, "rb") as handle:
         reader = make_reader(handle, decoder_factories=[DecoderFactory()])
@@ -58,7 +64,7 @@ def test_record_then_decode_with_mcap_ros2_then_replay(tmp_path: Path) -> None:
         listener.declare_subscriber(
             messages.JOINT_STATES_KEY, lambda s: received.append(s.payload.to_bytes())
         )
-        time.sleep(0.5)
+        assert wait_until_matched(player, messages.JOINT_STATES_KEY, 30)
         assert replay(player, path, speed=10.0) == 4
-        assert wait_for(lambda: len(received) == 3, 5)
+        assert wait_for(lambda: len(received) == 3, 30)
     assert received == [state] * 3

@@ -93,3 +93,22 @@ def test_shipped_flow_model_was_trained_on_the_shipped_repertoire(shipped, model
     # Trained, not random: the best of 64 by the forward model is near each target.
     best = np.take_along_axis(samples.landing, samples.ranked(targets)[:, :1, None], axis=1)
     assert np.linalg.norm(best[:, 0] - targets, axis=1).max() < 0.15
+
+
+def test_shipped_physics_gpn_lands_its_policies_near_the_condition(shipped, forward) -> None:
+    from gpn_hil.files import sha256_of
+    from gpn_hil.learning.generative import load_sampler
+
+    path = shipped_data.GPN_PHYSICS
+    record = json.loads(path.with_suffix(".json").read_text())
+    assert "gpn-hil train --model gpn --physics-weight 3" in record["created_by"]
+    assert record["seed"] == 0 and record["checkpoint_sha256"] == sha256_of(path)
+    sampler = load_sampler(path)
+    assert sampler.config.physics_weight == 3.0 and sampler.config.generator_steps == 1
+    landings = shipped["landing"][np.isfinite(shipped["landing"]).all(axis=1)]
+    targets = landings[:: len(landings) // 20][:20]
+    samples = sampler.sample(targets, 10, seed=0)
+    landed = forward.predict(samples.policies.reshape(-1, 15)).landing.reshape(20, 10, 2)
+    # The policies themselves (not a head) land near c: median error well under the paper
+    # schedule's 0.5 m.
+    assert np.median(np.linalg.norm(landed - targets[:, None], axis=-1)) < 0.25

@@ -110,8 +110,9 @@ def sampler(repertoire) -> NearestSampler:
 
 @pytest.fixture
 def make_planner(model) -> Callable[..., CandidatePlanner]:
+    # Without refinement unless asked: most tests follow the sampled policies exactly.
     def make(sampler, **settings) -> CandidatePlanner:
-        settings = {"candidates": 8, "check_batch": 4, "rounds": 2, **settings}
+        settings = {"candidates": 8, "check_batch": 4, "rounds": 2, "refine": False, **settings}
         return CandidatePlanner(sampler, model, **settings)
 
     return make
@@ -210,6 +211,38 @@ def test_plan_samples_at_the_condition_with_seeds_from_the_rng(make_planner, sam
     np.testing.assert_array_equal(c1, condition)
     assert n1 == n2 == 6 and seed1 == seed2
     np.testing.assert_array_equal(first.throw.policy, again.throw.policy)
+
+
+def test_refinement_is_on_by_default(model, sampler) -> None:
+    assert CandidatePlanner(sampler, model).refiner is not None
+    assert CandidatePlanner(sampler, model, refine=False).refiner is None
+
+
+def test_a_refining_planner_puts_the_candidate_on_the_target(make_planner, spread, forward):
+    nearest = spread[_distance_order(forward, spread, TARGET)[0]]
+    unrefined = np.linalg.norm(forward.predict(nearest).landing[0] - TARGET)
+    assert unrefined > 0.03
+    plan = make_planner(FixedSampler(spread), refine=True).plan(
+        TARGET, TARGET, rng=np.random.default_rng(0)
+    )
+    assert plan is not None
+    np.testing.assert_allclose(forward.predict(plan.throw.policy).landing[0], plan.predicted)
+    assert np.linalg.norm(plan.predicted - TARGET) < 0.01
+    assert not any(np.array_equal(plan.throw.policy, p) for p in spread)
+
+
+def test_with_refinement_misses_shift_the_aim_until_a_hit(make_loop, make_planner, sampler):
+    # A refining planner lands every candidate where it aims by the forward model, so a world
+    # off by a steady amount is corrected only if the aim follows the condition.
+    bias = np.array([0.25, 0.1])
+    loop = make_loop(ScriptedRobot(then=lands_off_by(bias)), make_planner(sampler, refine=True))
+    assert loop.run() is True
+    first, second = loop.attempts[:2]
+    assert first.outcome == "miss" and loop.attempts[-1].outcome == "hit"
+    assert len(loop.attempts) <= 3
+    np.testing.assert_allclose(first.predicted, TARGET, atol=0.01)
+    np.testing.assert_allclose(second.predicted, second.condition, atol=0.01)
+    np.testing.assert_allclose(second.condition, TARGET - bias, atol=0.01)
 
 
 # -- RetryLoop -----------------------------------------------------------------------------------

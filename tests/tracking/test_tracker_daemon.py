@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gpn_hil import shipped
-from gpn_hil.hil.stack import free_port, running, wait_for
+from gpn_hil.hil.stack import free_port, running, wait_for, wait_until_matched
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.landing import LandingOutcome, landing_from_msg
@@ -72,9 +72,11 @@ def test_landing_over_zenoh_survives_bad_input(model, floor_throws) -> None:
         open_session(connect=[endpoint]) as session,
         NatNetClient("127.0.0.1", natnet_port) as natnet,
     ):
+        # Our subscribers reach the daemon before our first put (one link, in order); its
+        # subscriber of ground truth has reached us once a publisher matches.
         listener = Listener(session)
-        time.sleep(0.5)  # let the subscriptions reach the daemon
         bad = session.declare_publisher(messages.GROUND_TRUTH_KEY)
+        assert wait_until_matched(bad, timeout=30)
         bad.put(b"not cdr at all")
         wrong_length = ground_truth_to_msgs(GroundTruth.from_throw(floor_throws[0], kinematics))[0]
         wrong_length.ball_positions = wrong_length.ball_positions[:-1]
@@ -88,7 +90,9 @@ def test_landing_over_zenoh_survives_bad_input(model, floor_throws) -> None:
             truth = GroundTruth.from_throw(result, kinematics, throw_id=throw_id, start_time=clock)
             clock = truth.times[-1] + 1.0
             _publish(session, truth)
-            assert wait_for(lambda t=throw_id: listener.final(t) is not None), "\n".join(daemon.log)
+            assert wait_for(lambda t=throw_id: listener.final(t) is not None, 60), "\n".join(
+                daemon.log
+            )
             event = listener.final(throw_id)
             assert event.outcome == LandingOutcome.LANDED
             assert np.linalg.norm(event.point - result.landing_point) < 0.01
@@ -101,10 +105,11 @@ def test_landing_over_zenoh_survives_bad_input(model, floor_throws) -> None:
             session,
             GroundTruth(*(a[seen] for a in (lost.times, lost.ball, lost.arm, lost.phase)), 9),
         )
-        assert wait_for(lambda: listener.final(9) is not None, timeout=10)
+        assert wait_for(lambda: listener.final(9) is not None, timeout=60)
         assert listener.final(9).outcome == LandingOutcome.NOT_OBSERVED
         assert wait_for(
-            lambda: listener.status and listener.status[-1]["dropped"].get("bad ground truth") == 3
+            lambda: listener.status and listener.status[-1]["dropped"].get("bad ground truth") == 3,
+            60,
         )
         assert listener.status[-1]["dropped"]["bad obstacle map"] == 1
         # The emulated frames were also streamed as NatNet.
@@ -132,19 +137,21 @@ def test_natnet_source_republishes_a_motive_stream(model, floor_throws) -> None:
         ),
         open_session(connect=[endpoint]) as session,
     ):
-        listener = Listener(session)
         received = []
         session.declare_subscriber(messages.FRAMES_KEY, lambda s: received.append(s))
-        time.sleep(0.5)
-        assert wait_for(lambda: motive.clients)
+        # Declared after the frames subscriber: a status from the daemon (it publishes one a
+        # second, to sessions it knows to subscribe) shows it knows all our subscribers.
+        listener = Listener(session)
+        assert wait_for(lambda: listener.status, 60)
+        assert wait_for(lambda: motive.clients, 60)
         # In batches the daemon is waited for (not at a rate it must keep up with): UDP drops
         # what a busy reader leaves in its buffer, so a fixed pace would count frames lost to load.
         for start in range(0, len(frames), 20):
             for frame in frames[start : start + 20]:
                 motive.send(frame)
             sent = min(start + 20, len(frames))
-            assert wait_for(lambda n=sent: len(received) >= n, 10), (len(received), sent)
-        assert wait_for(lambda: listener.final(0) is not None), listener.events
+            assert wait_for(lambda n=sent: len(received) >= n, 60), (len(received), sent)
+        assert wait_for(lambda: listener.final(0) is not None, 60), listener.events
         event = listener.final(0)
         assert event.outcome == LandingOutcome.LANDED
         assert np.linalg.norm(event.point - result.landing_point) < 0.01

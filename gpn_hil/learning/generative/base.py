@@ -41,6 +41,8 @@ CHECKPOINT_FORMAT = "gpn-hil/gpn-checkpoint"
 CHECKPOINT_VERSION = 1
 # Landing-area occupancy grid used to flag extrapolated conditions, m per cell.
 _AREA_CELL = 0.1
+# Seeds the noise of every `PolicyModelTrainer.evaluate`, apart from the training stream.
+EVALUATION_SEED = 20_240_101
 _HINT = "make one with: gpn-hil train"
 
 
@@ -53,6 +55,9 @@ ConfigT = TypeVar("ConfigT", bound="FamilyConfig")
 
 class FamilyConfig(Protocol):
     """What this module needs of a family's (frozen dataclass) config."""
+
+    # A dataclass: `dataclasses.fields` and `replace` work on it.
+    __dataclass_fields__: ClassVar[dict[str, Any]]
 
     # Read-only, as a frozen dataclass's fields are.
     @property
@@ -268,6 +273,7 @@ class PolicyModelTrainer(ABC):
     ) -> None:
         policies, landing = np.asarray(policies, float), np.asarray(landing, float)
         _check_training_data(policies, landing, model)
+        self.model = model
         self.config = config
         self.checksum = dataset_checksum(policies, landing)
         low, high = policy_lower_upper(model)
@@ -296,6 +302,51 @@ class PolicyModelTrainer(ABC):
     def _train_epoch(self, order: torch.Tensor) -> dict[str, float]:
         """One pass over the data in `order` (a permutation of N); returns mean losses."""
 
+    @abstractmethod
+    def sample_unit(
+        self, unit_conditions: torch.Tensor, generator: torch.Generator
+    ) -> torch.Tensor:
+        """(K, 15) unit policies drawn by the model in training for (K, 2) unit conditions,
+        with noise from `generator` (never the training stream, so evaluating changes nothing)."""
+
+    def policy_from_unit(self, unit: torch.Tensor) -> torch.Tensor:
+        """`Normalizer.policy_from_unit` in torch, differentiable: (K, 15) → (K, 15)."""
+        low = torch.as_tensor(self.normalizer.policy_low, dtype=unit.dtype)
+        high = torch.as_tensor(self.normalizer.policy_high, dtype=unit.dtype)
+        return low + (unit + 1) / 2 * (high - low)
+
+    def landing_from_unit(self, unit: torch.Tensor) -> torch.Tensor:
+        """`Normalizer.landing_from_unit` in torch: (K, 2) → (K, 2) m."""
+        low = torch.as_tensor(self.normalizer.landing_low, dtype=unit.dtype)
+        high = torch.as_tensor(self.normalizer.landing_high, dtype=unit.dtype)
+        return low + (unit + 1) / 2 * (high - low)
+
+    def evaluate(self, targets: int = 25, per_target: int = 10) -> dict[str, float]:
+        """How the model does now, by the forward model (no emulator): for `targets` training
+        landing points (the same ones every time), `per_target` samples each.
+
+        Returns:
+            'eval_rmse_m': landing RMSE against the condition, per target, median;
+            'eval_diversity_m': the paper's flight diversity per target, median.
+        """
+        from gpn_hil.throw.forward_model import ForwardModel
+        from gpn_hil.throw.measures import diversity, rmse
+
+        chosen = torch.linspace(0, len(self.conditions) - 1, targets).long()
+        unit = self.conditions[chosen].repeat_interleave(per_target, dim=0)
+        policies = self.normalizer.policy_from_unit(
+            self.sample_unit(unit, torch.Generator().manual_seed(EVALUATION_SEED)).double().numpy()
+        )
+        forward = ForwardModel(self.model)
+        prediction = forward.predict(policies, validate=False)
+        flights = forward.ball_waypoints(prediction).reshape(targets, per_target, -1, 3)
+        goal = self.normalizer.landing_from_unit(unit.double().numpy())
+        errors = np.linalg.norm(prediction.landing - goal, axis=1).reshape(targets, per_target)
+        return {
+            "eval_rmse_m": float(np.median([rmse(e) for e in errors])),
+            "eval_diversity_m": float(np.median([diversity(f) for f in flights])),
+        }
+
     def batches(self, order: torch.Tensor) -> Iterator[torch.Tensor]:
         """Full batches of indices over `order` (a ragged tail is dropped, as the paper's)."""
         batch = self.config.batch_size
@@ -307,11 +358,17 @@ class PolicyModelTrainer(ABC):
         epochs: int | None = None,
         checkpoint: str | Path | None = None,
         progress: bool = True,
+        evaluate_every: int = 0,
     ) -> list[dict[str, float]]:
         """Train up to `epochs` in total (default: the config's), checkpointing as configured.
 
+        Args:
+            evaluate_every: every this many epochs (and at the last), add `evaluate()`'s
+                landing RMSE and diversity to the epoch's record (0: never), so a collapse of
+                diversity shows in the training curve.
+
         Returns:
-            One record per epoch: 'epoch' and the family's mean losses.
+            One record per epoch: 'epoch' and the family's mean losses (and the evaluation).
         """
         target = self.config.epochs if epochs is None else epochs
         for network in self.networks.values():
@@ -327,6 +384,8 @@ class PolicyModelTrainer(ABC):
             losses = self._train_epoch(torch.randperm(len(self.policies), generator=self.rng))
             self.epoch += 1
             record = {"epoch": self.epoch, **losses}
+            if evaluate_every and (self.epoch % evaluate_every == 0 or self.epoch == target):
+                record.update(self.evaluate())
             self.history.append(record)
             bar.set_postfix({k: f"{v:.3f}" for k, v in losses.items()}, refresh=False)
             if checkpoint is not None and (

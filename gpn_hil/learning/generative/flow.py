@@ -82,6 +82,23 @@ class VelocityField(nn.Module):
         return self.net(torch.cat([x, c, torch.sin(angles), torch.cos(angles)], dim=1))
 
 
+def integrate(
+    field: VelocityField,
+    unit_conditions: torch.Tensor,
+    steps: int,
+    generator: torch.Generator | None,
+) -> torch.Tensor:
+    """Noise to (K, 15) unit policies for (K, 2) unit conditions: `steps` midpoint steps of the
+    velocity field from t = 0 to 1 (two evaluations each), clamped to [−1, 1]."""
+    x = torch.randn(len(unit_conditions), 15, generator=generator)
+    dt = 1.0 / steps
+    for k in range(steps):
+        t = torch.full((len(x),), k * dt)
+        half = x + 0.5 * dt * field(x, t, unit_conditions)
+        x = x + dt * field(half, t + 0.5 * dt, unit_conditions)
+    return x.clamp(-1.0, 1.0)
+
+
 class FlowTrainer(PolicyModelTrainer):
     """Trains the velocity field; see `PolicyModelTrainer` for arguments and checkpoints.
 
@@ -110,6 +127,16 @@ class FlowTrainer(PolicyModelTrainer):
             self.updates += 1
         return {"flow_loss": float(np.mean(losses))}
 
+    def sample_unit(
+        self, unit_conditions: torch.Tensor, generator: torch.Generator
+    ) -> torch.Tensor:
+        self.field.eval()
+        try:
+            with torch.no_grad():
+                return integrate(self.field, unit_conditions, self.config.sample_steps, generator)
+        finally:
+            self.field.train()
+
 
 class FlowSampler(PolicySampler):
     """Integrates the trained velocity field; expected landings come from the forward model."""
@@ -125,14 +152,8 @@ class FlowSampler(PolicySampler):
     def _draw(
         self, unit_conditions: torch.Tensor, rng: torch.Generator | None
     ) -> tuple[np.ndarray, None]:
-        x = torch.randn(len(unit_conditions), 15, generator=rng)
-        steps = self.config.sample_steps
-        dt = 1.0 / steps
-        for k in range(steps):
-            t = torch.full((len(x),), k * dt)
-            half = x + 0.5 * dt * self.field(x, t, unit_conditions)
-            x = x + dt * self.field(half, t + 0.5 * dt, unit_conditions)
-        return x.clamp(-1.0, 1.0).numpy(), None
+        unit = integrate(self.field, unit_conditions, self.config.sample_steps, rng)
+        return unit.numpy(), None
 
 
 FAMILY = ModelFamily("flow", FlowConfig, FlowTrainer, FlowSampler)

@@ -39,7 +39,13 @@ class GPNConfig:
         batch_size: samples per update.
         epochs: passes of the generator over the training set.
         generator_steps: generator updates per discriminator update (paper 20).
-        landing_weight: weight of Eq. 2's ‖G(z, c)_T − c‖ term.
+        landing_weight: weight of Eq. 2's ‖G(z, c)_T − c‖ term (the generator's own head).
+        physics_weight: weight of ‖f(G(z, c)) − c‖, m, where f is the differentiable forward
+            model (`gpn_hil.throw.torch_model`): the *policy's* landing, not the head's. 0 is
+            the paper's Eq. 2.
+        adversarial_loss: "bce" (the paper's, DCGAN) or "hinge" (with the hinge loss the
+            discriminator keeps a useful gradient when it wins).
+        spectral_norm: spectral normalisation of the discriminator's layers.
         seed: seeds initialisation, noise and shuffling.
         checkpoint_every: epochs between checkpoints.
     """
@@ -52,12 +58,27 @@ class GPNConfig:
     epochs: int = 1000
     generator_steps: int = 20
     landing_weight: float = 1.0
+    physics_weight: float = 0.0
+    adversarial_loss: str = "bce"
+    spectral_norm: bool = False
     seed: int = 0
     checkpoint_every: int = 50
 
+    def __post_init__(self) -> None:
+        if self.adversarial_loss not in ("bce", "hinge"):
+            raise ValueError(
+                f"adversarial_loss must be 'bce' or 'hinge', got {self.adversarial_loss!r}"
+            )
+        if self.generator_steps < 1 or self.physics_weight < 0 or self.landing_weight < 0:
+            raise ValueError("generator_steps must be ≥ 1 and the loss weights ≥ 0")
+
     def architecture(self) -> dict:
         """The settings that define the networks' shapes."""
-        return {"noise_dim": self.noise_dim, "hidden": list(self.hidden)}
+        return {
+            "noise_dim": self.noise_dim,
+            "hidden": list(self.hidden),
+            "spectral_norm": self.spectral_norm,
+        }
 
     def signature(self) -> str:
         """Identifies the network definition: parameter names and shapes of every network."""
@@ -87,6 +108,10 @@ class Discriminator(nn.Module):
     def __init__(self, config: GPNConfig) -> None:
         super().__init__()
         self.net = mlp([15 + 2, *config.hidden, 1], False, lambda: nn.LeakyReLU(0.2))
+        if config.spectral_norm:
+            for index, layer in enumerate(self.net):
+                if isinstance(layer, nn.Linear):
+                    self.net[index] = nn.utils.parametrizations.spectral_norm(layer)
 
     def forward(self, policy: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([policy, c], dim=1))[:, 0]
@@ -95,7 +120,8 @@ class Discriminator(nn.Module):
 class GPNTrainer(PolicyModelTrainer):
     """Trains the GPN with Eq. 2; see `PolicyModelTrainer` for arguments and checkpoints.
 
-    Epoch records: 'g_adversarial', 'landing_error_m' (Eq. 2's term), 'd_loss'.
+    Epoch records: 'g_adversarial', 'landing_error_m' (Eq. 2's head term), 'physics_error_m'
+    (the forward model's landing of the policies, when `physics_weight` > 0), 'd_loss'.
     """
 
     family = "gpn"
@@ -113,23 +139,40 @@ class GPNTrainer(PolicyModelTrainer):
         self._scale = torch.tensor(
             (self.normalizer.landing_high - self.normalizer.landing_low) / 2, dtype=torch.float32
         )
+        self._forward = None
+        if config.physics_weight > 0:
+            from gpn_hil.throw.torch_model import TorchForwardModel
+
+            self._forward = TorchForwardModel(self.model, dtype=torch.float32)
         networks = {"generator": self.generator, "discriminator": self.discriminator}
         return networks, {"g_opt": self.g_opt, "d_opt": self.d_opt}
 
-    def _generator_step(self, index: torch.Tensor) -> tuple[float, float]:
+    def _adversarial_generator_loss(self, logits: torch.Tensor) -> torch.Tensor:
+        if self.config.adversarial_loss == "hinge":
+            return -logits.mean()
+        return nn.functional.binary_cross_entropy_with_logits(logits, torch.ones(len(logits)))
+
+    def _generator_step(self, index: torch.Tensor) -> dict[str, float]:
         c = self.conditions[index]
         z = torch.randn(len(index), self.config.noise_dim, generator=self.rng)
         fake, landing = self.generator(z, c)
-        adversarial = nn.functional.binary_cross_entropy_with_logits(
-            self.discriminator(fake, c), torch.ones(len(index))
-        )
+        adversarial = self._adversarial_generator_loss(self.discriminator(fake, c))
         # Eq. 2's reconstruction term, in metres: normalised error × half the area's size.
         landing_error = torch.linalg.norm((landing - c) * self._scale, dim=1).mean()
         loss = adversarial + self.config.landing_weight * landing_error
+        record = {"g_adversarial": adversarial.item(), "landing_error_m": landing_error.item()}
+        if self._forward is not None:
+            # Where the generated policy really lands (the forward model), against c: this ties
+            # the policies themselves to the condition, which Eq. 2's head term never does.
+            landed, _ = self._forward.landing(self.policy_from_unit(fake))
+            target = self.landing_from_unit(c)
+            physics_error = torch.linalg.norm(landed - target, dim=1).mean()
+            loss = loss + self.config.physics_weight * physics_error
+            record["physics_error_m"] = physics_error.item()
         self.g_opt.zero_grad()
         loss.backward()
         self.g_opt.step()
-        return adversarial.item(), landing_error.item()
+        return record
 
     def _discriminator_step(self, index: torch.Tensor) -> float:
         c, real = self.conditions[index], self.policies[index]
@@ -137,27 +180,38 @@ class GPNTrainer(PolicyModelTrainer):
         with torch.no_grad():
             fake, _ = self.generator(z, c)
         logits = self.discriminator(torch.cat([real, fake]), torch.cat([c, c]))
-        targets = torch.cat([torch.ones(len(index)), torch.zeros(len(index))])
-        loss = nn.functional.binary_cross_entropy_with_logits(logits, targets)
+        if self.config.adversarial_loss == "hinge":
+            n = len(index)
+            loss = torch.relu(1 - logits[:n]).mean() + torch.relu(1 + logits[n:]).mean()
+        else:
+            targets = torch.cat([torch.ones(len(index)), torch.zeros(len(index))])
+            loss = nn.functional.binary_cross_entropy_with_logits(logits, targets)
         self.d_opt.zero_grad()
         loss.backward()
         self.d_opt.step()
         return loss.item()
 
+    def sample_unit(
+        self, unit_conditions: torch.Tensor, generator: torch.Generator
+    ) -> torch.Tensor:
+        z = torch.randn(len(unit_conditions), self.config.noise_dim, generator=generator)
+        self.generator.eval()
+        try:
+            with torch.no_grad():
+                return self.generator(z, unit_conditions)[0]
+        finally:
+            self.generator.train()
+
     def _train_epoch(self, order: torch.Tensor) -> dict[str, float]:
-        g_losses, landing_errors, d_losses = [], [], []
+        records: list[dict[str, float]] = []
+        d_losses = []
         for index in self.batches(order):
             if self.updates % self.config.generator_steps == 0:
                 d_losses.append(self._discriminator_step(index))
-            adversarial, landing_error = self._generator_step(index)
-            g_losses.append(adversarial)
-            landing_errors.append(landing_error)
+            records.append(self._generator_step(index))
             self.updates += 1
-        return {
-            "g_adversarial": float(np.mean(g_losses)),
-            "landing_error_m": float(np.mean(landing_errors)),
-            "d_loss": float(np.mean(d_losses)) if d_losses else float("nan"),
-        }
+        means = {key: float(np.mean([r[key] for r in records])) for key in records[0]}
+        return {**means, "d_loss": float(np.mean(d_losses)) if d_losses else float("nan")}
 
 
 class GPNSampler(PolicySampler):

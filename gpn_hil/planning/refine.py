@@ -1,0 +1,843 @@
+"""Refinement of sampled throw candidates: onto the target, in range, and away from known boxes.
+
+A generative model's candidates land near, not at, the condition they were sampled for (by the
+forward model, a median 0.16 m off for the shipped flow model and 0.45 m for the GPN). The
+landing is a smooth function f: R¹⁵ → R² of the policy, so a few damped Gauss–Newton steps put
+each candidate onto the target. The step of least norm in policy coordinates scaled by the box
+widths,
+
+    Δ = Jᵀ (J Jᵀ + λI)⁻¹ (target − f(π)),
+
+changes a candidate as little as any step can, so refined candidates stay where the model put
+them: distinct from each other and on the data manifold. Steps are projected into the policy box
+(`policy_lower_upper`) with a small margin inside the limits; a component held at the box by a
+step is frozen for that step, so that the others take up its share.
+
+What else must hold is then reduced, each shortfall a squared hinge Σ (margin − clearance)², by
+Gauss–Newton steps in the null space of the landing Jacobian (the landing does not move to
+first order), each taken with the least-norm landing correction (task priority: the landing
+first) and shorter than the landing steps; last, Gauss–Newton steps put back on the target what
+still moved:
+
+- the joint range beyond θ_T, which ruckig refuses to leave: the interior extremum of the Eq. 3
+  cubic from the start pose (`CubicPlan`), and the end of the follow-through, θ_T + θ̇_T T / 2
+  for ruckig's time-synchronised jerk-limited stop of duration T (to < 0.5 mrad);
+- with known obstacles, the ball's closed-form flight as a polyline of `flight_segments` chords
+  (the parabola's sagitta over one chord is a few mm) against each box, by the separating-axis
+  test of a segment and a box. On a thin wall a point's distance fails: points beside the wall
+  are pushed through it, not over it; the axes e_k × u (box edge × chord direction) measure the
+  way over the top or round the side;
+- and the arm: spheres covering the collision shapes of the moving links and the held ball, on
+  the link frames at a few times of the Eq. 3 cubic and of the follow-through.
+
+These are proxies that only steer: python-fcl on ruckig's retimed trajectory stays the check
+(`gpn_hil.planning.planner.CandidatePlanner`).
+
+Jacobians are analytic, from one numpy forward-kinematics pass (the chain of
+`ArmKinematics.joint_steps`): dp/dθ_j = a_j × (p − o_j) = c_j; v = Σ_i θ̇_i c_i, so
+dv/dθ̇_j = c_j and dv/dθ_j = a_j × Σ_{i>j} θ̇_i c_i + (Σ_{i≤j} θ̇_i a_i) × c_j; then the
+closed-form flight. They agree with torch autograd in float64 to 3e-15. For 64 candidates
+(`benchmarks/refine_speed.py`, 2 busy cores) this took 0.43 ms median, against 3.9 ms for
+forward differences on the numpy model (16 × 64 policies in one call), 4.3–4.8 ms for torch
+autograd (float32, float64) and 8.5 / 37 ms for torch.func vmap of jacrev / jacfwd: each
+Gauss–Newton step needs one, so the method sets the cost of refining.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from gpn_hil.motion.obstacles import BoxObstacle
+from gpn_hil.robot.baxter import TOOL_LINK, BaxterModel
+from gpn_hil.robot.geometry import robot_geometry
+from gpn_hil.robot.kinematics import ArmKinematics
+from gpn_hil.throw.ballistics import flight_to_floor
+from gpn_hil.throw.policy import (
+    POLICY_DIM,
+    POSITIONS,
+    RELEASE_TIME,
+    VELOCITIES,
+    policy_lower_upper,
+)
+
+# Chord directions closer than this (sine of the angle) to a box axis give no cross axis: the
+# box's face normals already separate such a chord.
+_PARALLEL = 1e-6
+# Below this √(v_z² + 2 g h), m/s, the flight time has no useful derivative (a ball released
+# at touchdown height).
+_MIN_ROOT = 1e-9
+# Follow-through samples, as θ_T + k T θ̇_T: a linear deceleration to rest over T is at
+# θ_T + 3/8 T θ̇_T halfway and at θ_T + 1/2 T θ̇_T at the end.
+_FOLLOW_THROUGH = (0.375, 0.5)
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """Candidates after refinement, row for row with the input.
+
+    Attributes:
+        policies: (N, 15) refined policies, inside the policy box.
+        landing: (N, 2) their drag-free forward-model landing, m.
+        error: (N,) distance from `landing` to the target, m.
+        start_error: (N,) that distance before refinement, m.
+        clearance: (N,) smallest proxy distance between the ball (in flight or held) or the
+            arm's spheres and any known box, m; negative where the proxy penetrates; +inf
+            without obstacles. Refinement aims for at least the refiner's `margin`.
+        in_range: (N,) whether the Eq. 3 approach and the follow-through stay inside the
+            joint range (the proxy of ruckig's range check).
+        change: (N,) root-mean-square change of the 15 components, each divided by the width
+            of its box (0: untouched).
+    """
+
+    policies: np.ndarray
+    landing: np.ndarray
+    error: np.ndarray
+    start_error: np.ndarray
+    clearance: np.ndarray
+    in_range: np.ndarray
+    change: np.ndarray
+
+
+@dataclass
+class _State:
+    """Release state and landing of n policies, and their derivatives by the 15 components.
+
+    Attributes:
+        position: (n, 3) ball centre at release, m. velocity: (n, 3) m/s.
+        flight: (n,) s. landing: (n, 2) m.
+        d_position, d_velocity: (n, 3, 15). d_flight: (n, 15). jacobian: (n, 2, 15) landing.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    flight: np.ndarray
+    landing: np.ndarray
+    d_position: np.ndarray
+    d_velocity: np.ndarray
+    d_flight: np.ndarray
+    jacobian: np.ndarray
+
+    def take(self, rows: np.ndarray) -> _State:
+        """The state of `rows` (indices or a boolean mask)."""
+        return _State(*(getattr(self, f.name)[rows] for f in fields(self)))
+
+    def put(self, rows: np.ndarray, part: _State) -> None:
+        """Overwrite `rows` with `part`."""
+        for f in fields(self):
+            getattr(self, f.name)[rows] = getattr(part, f.name)
+
+
+@dataclass(frozen=True)
+class _Boxes:
+    """Known boxes as arrays: centre (B, 3), rotation (B, 3, 3), half extents (B, 3), AABB low
+    and high (B, 3), and the indices of those the arm can reach (B_r,)."""
+
+    center: np.ndarray
+    rotation: np.ndarray
+    half: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    reachable: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Residuals:
+    """Shortfalls, one per (candidate, what falls short).
+
+    Attributes:
+        row: (R,) index of the candidate among those evaluated.
+        deficit: (R,) how far short, m or rad, > 0.
+        gradient: (R, 15) of the clearance (or range slack) by the policy components.
+    """
+
+    row: np.ndarray
+    deficit: np.ndarray
+    gradient: np.ndarray
+
+    @classmethod
+    def none(cls) -> _Residuals:
+        return cls(np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, POLICY_DIM)))
+
+    @classmethod
+    def join(cls, parts: list[_Residuals]) -> _Residuals:
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+
+    def of(self, keep: np.ndarray) -> _Residuals:
+        """Those of the rows in the boolean mask `keep`, renumbered among them."""
+        index = np.cumsum(keep) - 1
+        taken = keep[self.row]
+        return _Residuals(index[self.row[taken]], self.deficit[taken], self.gradient[taken])
+
+
+def _skew(axis: np.ndarray) -> np.ndarray:
+    """(3, 3) cross-product matrix K of `axis`, K v = axis × v."""
+    x, y, z = axis
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis (half the time of np.cross on (64, 7, 3) stacks)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _arm_spheres(model: BaxterModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Spheres covering the moving collision shapes and the held ball.
+
+    A cylinder (or box) of length L along its longest axis and cross-section radius r becomes
+    k = ⌈L / 2r⌉ (at most 3) spheres of radius √(r² + (L / 2k)²) along it: each covers its
+    slice, and a long link is not one sphere twice as wide as the link.
+
+    Returns:
+        driver (S,) the arm joint each sphere moves with, centre (S, 3) in that joint's frame
+        (after its rotation), m, and radius (S,), m.
+    """
+    geometry = robot_geometry(model)
+    kinematics = geometry.kinematics
+    drivers: list[int] = []
+    centers: list[np.ndarray] = []
+    radii: list[float] = []
+    for shape in geometry.shapes:
+        driver = kinematics.driver[shape.link]
+        if driver < 0:
+            continue
+        to_driver = kinematics.offset[shape.link] @ shape.origin
+        if shape.kind == "cylinder":
+            cross, length, axis = shape.size[0], shape.size[1], np.array([0.0, 0.0, 1.0])
+        elif shape.kind == "box":
+            size = np.asarray(shape.size)
+            longest = int(np.argmax(size))
+            length, axis = float(size[longest]), np.eye(3)[longest]
+            cross = float(np.linalg.norm(np.delete(size, longest)) / 2)
+        else:  # spheres and hulls: their bounding sphere
+            drivers.append(driver)
+            centers.append((kinematics.offset[shape.link] @ np.r_[shape.center, 1.0])[:3])
+            radii.append(shape.radius)
+            continue
+        pieces = int(min(3, max(1, np.ceil(length / (2 * cross)))))
+        for offset in (np.arange(pieces) + 0.5) / pieces * length - length / 2:
+            drivers.append(driver)
+            centers.append((to_driver @ np.r_[offset * axis, 1.0])[:3])
+            radii.append(float(np.hypot(cross, length / (2 * pieces))))
+    ball = np.asarray(model.config.ball.offset_in_gripper, float)
+    drivers.append(kinematics.driver[TOOL_LINK])
+    centers.append((kinematics.offset[TOOL_LINK] @ np.r_[ball, 1.0])[:3])
+    radii.append(model.ball_radius)
+    return np.array(drivers), np.array(centers), np.array(radii)
+
+
+class CandidateRefiner:
+    """Moves sampled policies onto a target, into range and away from known boxes.
+
+    Args:
+        model: the Baxter model (kinematics, limits, start pose, ball, gravity).
+        iterations: Gauss–Newton steps toward the target at most. Most candidates need 3 or 4;
+            a throw backward, whose landing is far more sensitive, up to 8 (the steps run only on
+            the candidates still off the target).
+        tolerance: landing error at which a candidate needs no more steps, m.
+        damping: λ of the damped least-norm step, relative to the mean of diag(J Jᵀ).
+        max_step: largest step toward the target, as the norm of the change divided by the box
+            widths.
+        box_margin: share of each component's box width kept clear at both limits.
+        margin: clearance from the boxes the null-space steps aim for, m, beyond the ball's or a
+            sphere's radius.
+        range_margin: slack to the joint limits the null-space steps aim for, rad. ruckig's
+            approach swings up to a few hundredths of a rad farther than the Eq. 3 cubic; at
+            0.01 rad 7 % of refined far throws were refused, at 0.05 rad 2 %.
+        clearance_iterations: null-space steps at most.
+        clearance_step: largest null-space step, as `max_step`: the clearance is far less
+            linear than the landing: of 6 candidates through a wall, steps of 0.3 left 2 short
+            of the margin after 8 steps, steps of 0.1 one.
+        flight_segments: chords of the ball's flight checked against the boxes.
+        arm_phases: fractions s of t_T at which the Eq. 3 cubic places the arm's spheres (the
+            follow-through adds two more places).
+
+    Raises:
+        ValueError: a setting out of its range.
+    """
+
+    def __init__(
+        self,
+        model: BaxterModel,
+        iterations: int = 8,
+        tolerance: float = 1e-3,
+        damping: float = 1e-6,
+        max_step: float = 0.3,
+        box_margin: float = 1e-3,
+        margin: float = 0.03,
+        range_margin: float = 0.05,
+        clearance_iterations: int = 4,
+        clearance_step: float = 0.1,
+        flight_segments: int = 16,
+        arm_phases: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0),
+    ) -> None:
+        if iterations < 1 or clearance_iterations < 0 or flight_segments < 1:
+            raise ValueError("iterations and flight_segments must be ≥ 1, clearance steps ≥ 0")
+        if not (tolerance > 0 and max_step > 0 and clearance_step > 0):
+            raise ValueError("tolerance, max_step and clearance_step must be > 0")
+        if not (damping >= 0 and 0 <= box_margin < 0.5):
+            raise ValueError("damping must be ≥ 0 and box_margin in [0, 0.5)")
+        if margin < 0 or range_margin < 0 or not all(0 < s <= 1 for s in arm_phases):
+            raise ValueError("margins must be ≥ 0 and arm phases in (0, 1]")
+        self.model = model
+        self.iterations, self.tolerance, self.damping = iterations, tolerance, damping
+        self.max_step, self.margin, self.range_margin = max_step, margin, range_margin
+        self.clearance_iterations, self.clearance_step = clearance_iterations, clearance_step
+        # The chain of `ArmKinematics.joint_steps` with each joint's Rodrigues terms folded into
+        # constants, as `gpn_hil.throw.torch_model` does: T_i Rot(a_i, q) = F_i + sin q F_i K_i
+        # + (1 − cos q) F_i K_i², one batched 3×3 product per joint (0.14 ms for 64 policies,
+        # against 0.22 ms for `ArmKinematics.forward`).
+        kinematics = ArmKinematics(model)
+        fixed = [step[:3, :3] for step, _ in kinematics.joint_steps]
+        skews = [_skew(axis) for _, axis in kinematics.joint_steps]
+        self._fixed = np.array(fixed)  # (7, 3, 3)
+        self._sines = np.array([f @ k for f, k in zip(fixed, skews, strict=True)])
+        self._versines = np.array([f @ k @ k for f, k in zip(fixed, skews, strict=True)])
+        self._translations = np.array([step[:3, 3] for step, _ in kinematics.joint_steps])
+        # Rot(a_i, q) a_i = a_i: joint i's axis in the frame before it is F_i a_i.
+        self._axes = np.array([step[:3, :3] @ axis for step, axis in kinematics.joint_steps])
+        tool = kinematics.tool_offset
+        ball = np.asarray(model.config.ball.offset_in_gripper, float)
+        self._ball_in_last = tool[:3, :3] @ ball + tool[:3, 3]  # in w2's moving frame, m
+        self.gravity = float(model.config.gravity)
+        self.ball_radius = float(model.ball_radius)
+        self._limits = model.limits
+        self._start = np.asarray(model.start_pose, float)
+        lower, upper = policy_lower_upper(model)
+        self.width = upper - lower  # (15,)
+        self.lower = lower + box_margin * self.width
+        self.upper = upper - box_margin * self.width
+        self._fractions = np.linspace(0.0, 1.0, flight_segments + 1)  # of the flight time
+        s = np.asarray(arm_phases, float)
+        # θ(s) = θ_0 + (3s² − 2s³)(θ_T − θ_0) + (s³ − s²) t_T θ̇_T: Eq. 3 from rest.
+        self._blend, self._lead = 3 * s**2 - 2 * s**3, s**3 - s**2
+        self._links = robot_geometry(model).kinematics
+        self._link_axes = self._links.joint_axes  # (7, 3), each in its joint's frame
+        self._sphere_driver, self._sphere_center, self._sphere_radius = _arm_spheres(model)
+        self._sphere_homogeneous = np.c_[self._sphere_center, np.ones(len(self._sphere_center))]
+        # Nothing on the arm gets farther from joint 0 (s0), which stays put, than its chain.
+        frames = self._links.joint_frames(self._start[None])[0]
+        links = np.linalg.norm(np.diff(frames[:, :3, 3], axis=0), axis=1)
+        chain = np.concatenate([[0.0], np.cumsum(links)])
+        self._s0 = frames[0, :3, 3]
+        self._reach = float(
+            np.max(
+                chain[self._sphere_driver]
+                + np.linalg.norm(self._sphere_center, axis=1)
+                + self._sphere_radius
+            )
+        )
+        self._boxes_cache: tuple[tuple[BoxObstacle, ...], _Boxes] | None = None
+
+    # -- the forward model and its derivatives -----------------------------------------------
+
+    def _evaluate(self, policies: np.ndarray) -> _State:
+        """Release state, landing and their analytic derivatives for (n, 15) policies."""
+        n = len(policies)
+        q, qd = policies[:, POSITIONS], policies[:, VELOCITIES]
+        sine, versine = np.sin(q)[..., None, None], (1.0 - np.cos(q))[..., None, None]
+        steps = self._fixed + sine * self._sines + versine * self._versines  # (n, 7, 3, 3)
+        origins, axes = np.empty((n, 7, 3)), np.empty((n, 7, 3))  # joints in the world, m
+        # Before joint 0 the moving frame is the world's; R, p: the current moving frame.
+        p, R = np.broadcast_to(self._translations[0], (n, 3)), steps[:, 0]
+        origins[:, 0], axes[:, 0] = p, self._axes[0]
+        for i in range(1, 7):
+            p = p + R @ self._translations[i]
+            origins[:, i], axes[:, i] = p, R @ self._axes[i]
+            R = R @ steps[:, i]
+        position = p + R @ self._ball_in_last
+        columns = _cross(axes, position[:, None, :] - origins)  # (n, 7, 3): dp/dθ_j
+        weighted = columns * qd[:, :, None]
+        velocity = weighted.sum(axis=1)
+        after = velocity[:, None, :] - np.cumsum(weighted, axis=1)  # Σ_{i>j} θ̇_i c_i
+        upto = np.cumsum(axes * qd[:, :, None], axis=1)  # Σ_{i≤j} θ̇_i a_i
+        dv_dq = _cross(axes, after) + _cross(upto, columns)  # (n, 7, 3)
+        landing, flight = flight_to_floor(position, velocity, self.ball_radius, self.gravity)
+        # t = (v_z + root) / g with root = √(v_z² + 2 g h), so dt = (dp_z + t dv_z) / root.
+        root = np.maximum(self.gravity * flight - velocity[:, 2], _MIN_ROOT)
+        d_position = np.zeros((n, 3, POLICY_DIM))
+        d_position[:, :, POSITIONS] = np.swapaxes(columns, 1, 2)
+        d_velocity = np.zeros((n, 3, POLICY_DIM))
+        d_velocity[:, :, POSITIONS] = np.swapaxes(dv_dq, 1, 2)
+        d_velocity[:, :, VELOCITIES] = np.swapaxes(columns, 1, 2)
+        d_flight = (d_position[:, 2] + flight[:, None] * d_velocity[:, 2]) / root[:, None]
+        jacobian = (
+            d_position[:, :2]
+            + flight[:, None, None] * d_velocity[:, :2]
+            + velocity[:, :2, None] * d_flight[:, None, :]
+        )
+        return _State(
+            position, velocity, flight, landing, d_position, d_velocity, d_flight, jacobian
+        )
+
+    def landing_jacobian(self, policies: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Drag-free landing points and their analytic Jacobian.
+
+        Args:
+            policies: (N, 15) or (15,) policies.
+
+        Returns:
+            landing (N, 2) m, as `ForwardModel.predict`; jacobian (N, 2, 15), m per unit of each
+            component (rad, rad/s, s); the t_T column is zero.
+        """
+        state = self._evaluate(np.atleast_2d(np.asarray(policies, float)))
+        return state.landing, state.jacobian
+
+    # -- steps -------------------------------------------------------------------------------
+
+    @staticmethod
+    def _capped(step: np.ndarray, cap: float) -> np.ndarray:
+        """(n, 15) scaled steps shortened to a norm of at most `cap` each."""
+        norm = np.linalg.norm(step, axis=1)
+        return step * np.minimum(1.0, cap / np.maximum(norm, 1e-300))[:, None]
+
+    def _landing_step(self, policies: np.ndarray, state: _State, target: np.ndarray) -> np.ndarray:
+        """Policies after one damped least-norm step toward `target`, (n, 15)."""
+        scaled = state.jacobian * self.width  # (n, 2, 15): per box width
+        residual = (target - state.landing)[..., None]  # (n, 2, 1)
+        free = np.ones(policies.shape, dtype=bool)
+        for _ in range(2):
+            jac = scaled * free[:, None, :]
+            normal = jac @ np.swapaxes(jac, 1, 2)  # (n, 2, 2)
+            scale = np.trace(normal, axis1=1, axis2=2) / 2
+            normal += (self.damping * scale + 1e-300)[:, None, None] * np.eye(2)
+            step = self._capped(
+                (np.swapaxes(jac, 1, 2) @ np.linalg.solve(normal, residual))[..., 0], self.max_step
+            )
+            # A component at a limit that the step pushes beyond it is frozen and the step taken
+            # again without it, so that the clip does not eat part of the step.
+            held = self._held(policies, step)
+            if not (held & free).any():
+                break
+            free &= ~held
+        return np.clip(policies + step * self.width, self.lower, self.upper)
+
+    def _held(self, policies: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """(n, 15) components at a limit that `step` pushes beyond it."""
+        return ((policies <= self.lower) & (step < 0)) | ((policies >= self.upper) & (step > 0))
+
+    def _constrained_step(
+        self, policies: np.ndarray, state: _State, target: np.ndarray, residuals: _Residuals
+    ) -> np.ndarray:
+        """Policies after one Gauss–Newton step on Σ deficit² in the null space of the landing
+        Jacobian, plus the least-norm landing correction, (n, 15).
+
+        The landing comes first (a task-priority step): Δ = J⁺ r + P w with P = I − J⁺ J, and w
+        minimises ‖G (J⁺ r + P w) − deficit‖² + μ ‖w‖² for the shortfalls' gradients G. Taking
+        the correction in the same step keeps the landing near the target while the deficits
+        shrink, so that every linearisation is taken near where the next step starts.
+        """
+        n = len(policies)
+        gradient = residuals.gradient * self.width  # (R, 15): per box width
+        normal = np.zeros((n, POLICY_DIM, POLICY_DIM))
+        rhs = np.zeros((n, POLICY_DIM))
+        np.add.at(normal, residuals.row, gradient[:, :, None] * gradient[:, None, :])
+        np.add.at(rhs, residuals.row, gradient * residuals.deficit[:, None])
+        scaled = state.jacobian * self.width
+        residual = (target - state.landing)[..., None]  # (n, 2, 1)
+        free = np.ones(policies.shape, dtype=bool)
+        for _ in range(2):
+            jac = scaled * free[:, None, :]
+            jac_t = np.swapaxes(jac, 1, 2)
+            pinv = jac_t @ np.linalg.inv(jac @ jac_t + 1e-12 * np.eye(2))  # (n, 15, 2)
+            landing = (pinv @ residual)[..., 0]
+            mask = free[:, :, None] & free[:, None, :]
+            projector = free[:, :, None] * np.eye(POLICY_DIM) - pinv @ jac
+            reduced = projector @ (normal * mask) @ projector
+            scale = np.trace(reduced, axis1=1, axis2=2) / POLICY_DIM
+            reduced += (1e-3 * scale + 1e-12)[:, None, None] * np.eye(POLICY_DIM)
+            # G (J⁺ r) is what the landing correction already does to the deficits.
+            pull = ((rhs - (normal @ landing[..., None])[..., 0]) * free)[..., None]
+            away = (projector @ np.linalg.solve(reduced, projector @ pull))[..., 0]
+            step = self._capped(landing + away, self.clearance_step)
+            held = self._held(policies, step)
+            if not (held & free).any():
+                break
+            free &= ~held
+        return np.clip(policies + step * self.width, self.lower, self.upper)
+
+    def _land(
+        self, policies: np.ndarray, target: np.ndarray, iterations: int
+    ) -> tuple[np.ndarray, _State, _State]:
+        """Gauss–Newton toward `target` until within `tolerance` or after `iterations` steps.
+
+        Returns:
+            the policies (n, 15), their state, and the state they started from.
+        """
+        policies = policies.copy()
+        state = self._evaluate(policies)
+        start = state.take(np.arange(len(policies)))
+        rows, sub = np.arange(len(policies)), state
+        error = np.linalg.norm(state.landing - target, axis=1)
+        for _ in range(iterations):
+            moving = np.isfinite(error) & (error > self.tolerance)
+            if not moving.any():
+                break
+            rows, sub = rows[moving], sub.take(moving)
+            policies[rows] = self._landing_step(policies[rows], sub, target)
+            sub = self._evaluate(policies[rows])
+            state.put(rows, sub)
+            error = np.linalg.norm(sub.landing - target, axis=1)
+        return policies, state, start
+
+    # -- the joint range ---------------------------------------------------------------------
+
+    def _stop_time(self, velocities: np.ndarray) -> np.ndarray:
+        """(n,) duration of ruckig's time-synchronised jerk-limited stop from (θ̇_T, θ̈ = 0), s:
+        the slowest joint's v/a + a/j, or 2√(v/j) where it never reaches full deceleration."""
+        v, a, j = np.abs(velocities), self._limits.acceleration, self._limits.jerk
+        return np.where(v >= a**2 / j, v / a + a / j, 2 * np.sqrt(v / j)).max(axis=1)
+
+    def _range(self, policies: np.ndarray, gradients: bool) -> tuple[np.ndarray, _Residuals]:
+        """How far the Eq. 3 approach's interior extremum and the follow-through's end stay
+        inside the joint range.
+
+        Returns:
+            (n,) the smallest slack, rad (negative: out of range), and, when `gradients`, the
+            shortfalls below `range_margin` (else none).
+        """
+        theta, rate, t_T = (
+            policies[:, POSITIONS],
+            policies[:, VELOCITIES],
+            policies[:, RELEASE_TIME],
+        )
+        lead_rate = t_T[:, None] * rate
+        travel = theta - self._start
+        # dθ/ds = 6s(1 − s) Δ + (3s² − 2s) t_T θ̇_T vanishes inside (0, 1) at most once.
+        denominator = 3 * lead_rate - 6 * travel
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (2 * lead_rate - 6 * travel) / denominator
+        inside = np.isfinite(s) & (s > 0) & (s < 1)
+        s = np.where(inside, s, 1.0)
+        blend, lead = 3 * s**2 - 2 * s**3, s**3 - s**2
+        # Without an interior extremum the cubic's extremes are θ_0 and θ_T, both in range.
+        extremum = np.where(inside, self._start + blend * travel + lead * lead_rate, self._start)
+        half_stop = 0.5 * self._stop_time(rate)[:, None]
+        end = theta + half_stop * rate
+        # d/dθ_T, d/dθ̇_T and d/dt_T of each (n, 7) quantity (at an extremum, dθ/ds = 0).
+        values = (extremum, end)
+        d_theta = (blend, np.ones_like(theta))
+        d_rate = (lead * t_T[:, None], np.broadcast_to(half_stop, theta.shape))
+        d_time = (lead * rate, np.zeros_like(theta))
+        lower, upper = self._limits.lower, self._limits.upper
+        slack = np.min([np.minimum(x - lower, upper - x).min(axis=1) for x in values], axis=0)
+        if not gradients:
+            return slack, _Residuals.none()
+        parts = []
+        for x, dq, dv, dt in zip(values, d_theta, d_rate, d_time, strict=True):
+            for sign, room in ((1.0, x - lower), (-1.0, upper - x)):
+                row, joint = np.nonzero(room < self.range_margin)
+                gradient = np.zeros((len(row), POLICY_DIM))
+                gradient[np.arange(len(row)), joint] = sign * dq[row, joint]
+                gradient[np.arange(len(row)), 7 + joint] = sign * dv[row, joint]
+                gradient[:, RELEASE_TIME] = sign * dt[row, joint]
+                parts.append(_Residuals(row, self.range_margin - room[row, joint], gradient))
+        return slack, _Residuals.join(parts)
+
+    # -- obstacles ---------------------------------------------------------------------------
+
+    def _boxes(self, obstacles: tuple[BoxObstacle, ...]) -> _Boxes:
+        if self._boxes_cache is None or self._boxes_cache[0] != obstacles:
+            corners = np.array([b.aabb() for b in obstacles]).reshape(-1, 2, 3)
+            low, high = corners[:, 0], corners[:, 1]
+            gap = np.maximum(low - self._s0, 0.0) + np.maximum(self._s0 - high, 0.0)
+            boxes = _Boxes(
+                np.array([b.center for b in obstacles], float).reshape(-1, 3),
+                np.array([b.rotation() for b in obstacles]).reshape(-1, 3, 3),
+                np.array([b.half_extents for b in obstacles], float).reshape(-1, 3),
+                low,
+                high,
+                np.flatnonzero(np.linalg.norm(gap, axis=1) <= self._reach + self.margin),
+            )
+            self._boxes_cache = (obstacles, boxes)
+        return self._boxes_cache[1]
+
+    def _flight_point_gradient(
+        self, state: _State, rows: np.ndarray, fraction: np.ndarray
+    ) -> np.ndarray:
+        """(R, 3, 15) derivative of the ball centre at `fraction` (R,) of the flight time."""
+        t = state.flight[rows] * fraction
+        # P = p + v σT + ½ g⃗ (σT)², so dP = dp + σT dv + σ (v + g⃗ σT) dT.
+        along = state.velocity[rows] + np.array([0.0, 0.0, -self.gravity]) * t[:, None]
+        return (
+            state.d_position[rows]
+            + t[:, None, None] * state.d_velocity[rows]
+            + (fraction[:, None] * along)[:, :, None] * state.d_flight[rows][:, None, :]
+        )
+
+    def _ball_clearance(
+        self, state: _State, boxes: _Boxes, gradients: bool
+    ) -> tuple[np.ndarray, _Residuals]:
+        """Clearance of each flight polyline from the boxes, by the segment–box separating-axis
+        test, less the ball radius.
+
+        Returns:
+            (n,) the smallest clearance per candidate, m (+inf far from every box), and, when
+            `gradients`, the shortfalls below `margin` (else none).
+        """
+        t = state.flight[:, None, None] * self._fractions[:, None]  # (n, K + 1, 1)
+        gravity = np.array([0.0, 0.0, -0.5 * self.gravity])
+        points = state.position[:, None] + state.velocity[:, None] * t + gravity * t**2
+        clearance = np.full(len(points), np.inf)
+        reach = self.ball_radius + self.margin
+        low, high = points.min(axis=1) - reach, points.max(axis=1) + reach
+        near = ((low[:, None] <= boxes.high) & (high[:, None] >= boxes.low)).all(axis=-1)
+        row, box = np.nonzero(near)  # (M,) candidate and box of each pair worth a look
+        if not len(row):
+            return clearance, _Residuals.none()
+        rotation, half = boxes.rotation[box], boxes.half[box]  # (M, 3, 3), (M, 3)
+        local = np.einsum("mkj,mji->mki", points[row] - boxes.center[box, None], rotation)
+        middle = 0.5 * (local[:, 1:] + local[:, :-1])  # (M, K, 3), box frame
+        half_chord = 0.5 * (local[:, 1:] - local[:, :-1])
+        # Face normal e_i: the separation is |m_i| − |e_i| − h_i.
+        faces = np.abs(middle) - np.abs(half_chord) - half[:, None, :]
+        # Axis n_i ∝ e_i × e, ⊥ the chord: the separation is |n·m| − Σ_j h_j |n_j|.
+        ex, ey, ez = half_chord[..., 0], half_chord[..., 1], half_chord[..., 2]
+        zero = np.zeros_like(ex)
+        normals = np.stack(
+            [
+                np.stack([zero, -ez, ey], axis=-1),
+                np.stack([ez, zero, -ex], axis=-1),
+                np.stack([-ey, ex, zero], axis=-1),
+            ],
+            axis=2,
+        )  # (M, K, 3, 3): axis i, component
+        length = np.linalg.norm(normals, axis=-1)
+        usable = length > _PARALLEL * np.linalg.norm(half_chord, axis=-1)[..., None]
+        normals = normals / np.where(usable, length, 1.0)[..., None]
+        edges = np.abs(np.einsum("mkai,mki->mka", normals, middle)) - np.einsum(
+            "mkai,mi->mka", np.abs(normals), half
+        )
+        separation = np.concatenate([faces, np.where(usable, edges, -np.inf)], axis=-1)
+        axis = separation.argmax(axis=-1)  # (M, K) the best separating axis per chord
+        per_chord = np.take_along_axis(separation, axis[..., None], axis=-1)[..., 0]
+        chord = per_chord.argmin(axis=1)  # (M,) the chord nearest the box
+        pick = np.arange(len(row))
+        pair = per_chord[pick, chord] - self.ball_radius
+        np.minimum.at(clearance, row, pair)
+        if not gradients:
+            return clearance, _Residuals.none()
+        short = pair < self.margin
+        row, pick, chord, best = row[short], pick[short], chord[short], axis[short, chord[short]]
+        face = best < 3
+        unit = np.where(
+            face[:, None],
+            np.eye(3)[np.minimum(best, 2)],
+            normals[pick, chord, np.maximum(best - 3, 0)],
+        )  # (R, 3) the separating axis in the box frame
+        side = np.sign(np.einsum("ri,ri->r", unit, middle[pick, chord]))
+        spread = np.where(face, np.sign(np.einsum("ri,ri->r", unit, half_chord[pick, chord])), 0.0)
+        world = np.einsum("rij,rj->ri", rotation[pick], unit)
+        # separation = side n·m − spread n·e − ..., with m = (A + B)/2 and e = (B − A)/2.
+        d_start = 0.5 * (side + spread)[:, None] * world
+        d_end = 0.5 * (side - spread)[:, None] * world
+        gradient = np.einsum(
+            "ri,rij->rj", d_start, self._flight_point_gradient(state, row, self._fractions[chord])
+        ) + np.einsum(
+            "ri,rij->rj", d_end, self._flight_point_gradient(state, row, self._fractions[chord + 1])
+        )
+        return clearance, _Residuals(row, self.margin - pair[short], gradient)
+
+    def _arm_clearance(
+        self, policies: np.ndarray, boxes: _Boxes, gradients: bool
+    ) -> tuple[np.ndarray, _Residuals]:
+        """Clearance of the arm's spheres, along the Eq. 3 cubic and the follow-through, from
+        the boxes within the arm's reach.
+
+        Returns:
+            (n,) the smallest clearance per candidate, m (+inf with no box near), and, when
+            `gradients`, the shortfalls below `margin` (else none).
+        """
+        n = len(policies)
+        clearance = np.full(n, np.inf)
+        reachable = boxes.reachable
+        if not len(reachable):
+            return clearance, _Residuals.none()
+        theta, rate = policies[:, POSITIONS], policies[:, VELOCITIES]
+        t_T = policies[:, RELEASE_TIME]
+        # Each place is θ_0 + A (θ_T − θ_0) + B θ̇_T, and C θ̇_T is its derivative by t_T.
+        follow = np.array(_FOLLOW_THROUGH)
+        cubic = (n, len(self._blend))
+        A = np.concatenate([np.broadcast_to(self._blend, cubic), np.ones((n, len(follow)))], 1)
+        B = np.concatenate([self._lead * t_T[:, None], follow * self._stop_time(rate)[:, None]], 1)
+        C = np.concatenate([np.broadcast_to(self._lead, cubic), np.zeros((n, len(follow)))], 1)
+        q = (
+            self._start
+            + A[..., None] * (theta - self._start)[:, None]
+            + B[..., None] * rate[:, None]
+        )
+        places = q.shape[1]
+        frames = self._links.joint_frames(q.reshape(-1, 7))  # (M = n·places, 7, 4, 4)
+        # Sphere centres in homogeneous coordinates through their joints' frames. (One BLAS
+        # product over all frames is faster alone but stalls for ms when the cores are busy.)
+        centers = np.einsum(
+            "msij,sj->msi", frames[:, self._sphere_driver, :3], self._sphere_homogeneous
+        )  # (M, S, 3)
+        # Only (place, box) pairs whose bounding boxes meet are measured sphere by sphere.
+        reach = self._sphere_radius.max() + self.margin
+        low, high = centers.min(axis=1) - reach, centers.max(axis=1) + reach
+        near = (
+            (low[:, None] <= boxes.high[reachable]) & (high[:, None] >= boxes.low[reachable])
+        ).all(axis=-1)
+        config, column = np.nonzero(near)
+        if not len(config):
+            return clearance, _Residuals.none()
+        box = reachable[column]
+        local = (centers[config] - boxes.center[box, None]) @ boxes.rotation[box]  # (P, S, 3)
+        excess = np.abs(local) - boxes.half[box, None]
+        outside = np.maximum(excess, 0.0)
+        distance = (
+            np.sqrt(np.einsum("psi,psi->ps", outside, outside))
+            + np.minimum(excess.max(axis=-1), 0.0)
+            - self._sphere_radius
+        )  # (P, S)
+        sphere = distance.argmin(axis=1)
+        pair = distance[np.arange(len(config)), sphere]
+        row, place = np.divmod(config, places)
+        np.minimum.at(clearance, row, pair)
+        if not gradients:
+            return clearance, _Residuals.none()
+        # One shortfall per (candidate, box): its nearest place.
+        order = np.lexsort((pair, column, row))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = (np.diff(row[order]) != 0) | (np.diff(column[order]) != 0)
+        pick = order[first]
+        pick = pick[pair[pick] < self.margin]
+        row, place, sphere, box = row[pick], place[pick], sphere[pick], box[pick]
+        over = np.maximum(excess[pick, sphere], 0.0)
+        norm = np.linalg.norm(over, axis=-1)
+        direction = np.where(
+            (norm > 0)[:, None],
+            over / np.maximum(norm, 1e-300)[:, None],
+            np.eye(3)[excess[pick, sphere].argmax(axis=-1)],
+        ) * np.sign(local[pick, sphere])
+        world = np.einsum("rij,rj->ri", boxes.rotation[box], direction)  # d distance / d centre
+        # d centre / d θ_j = a_j × (c − o_j) for the joints up to the sphere's driver.
+        f = frames[config[pick]]  # (R, 7, 4, 4)
+        axes = np.einsum("rkij,kj->rki", f[:, :, :3, :3], self._link_axes)
+        d_center = _cross(axes, centers[config[pick], sphere][:, None, :] - f[:, :, :3, 3])
+        moved = np.arange(7) <= self._sphere_driver[sphere][:, None]  # (R, 7)
+        d_q = np.einsum("ri,rji->rj", world, d_center) * moved  # (R, 7) by θ at that place
+        gradient = np.zeros((len(row), POLICY_DIM))
+        gradient[:, POSITIONS] = A[row, place, None] * d_q
+        gradient[:, VELOCITIES] = B[row, place, None] * d_q
+        gradient[:, RELEASE_TIME] = C[row, place] * np.einsum("rj,rj->r", d_q, rate[row])
+        return clearance, _Residuals(row, self.margin - pair[pick], gradient)
+
+    def _clearance(
+        self, policies: np.ndarray, state: _State, boxes: _Boxes | None, gradients: bool
+    ) -> tuple[np.ndarray, np.ndarray, _Residuals]:
+        """Clearance (n,) m and range slack (n,) rad, and the shortfalls when `gradients`."""
+        slack, residuals = self._range(policies, gradients)
+        if boxes is None:
+            return np.full(len(policies), np.inf), slack, residuals
+        ball, ball_short = self._ball_clearance(state, boxes, gradients)
+        arm, arm_short = self._arm_clearance(policies, boxes, gradients)
+        return np.minimum(ball, arm), slack, _Residuals.join([residuals, ball_short, arm_short])
+
+    def clearance(
+        self, policies: np.ndarray, obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle]
+    ) -> np.ndarray:
+        """The proxy clearance of policies from known boxes (see `Refinement.clearance`).
+
+        Args:
+            policies: (N, 15) or (15,) policies.
+            obstacles: the known boxes.
+
+        Returns:
+            (N,) m; +inf without obstacles.
+        """
+        policies = np.atleast_2d(np.asarray(policies, float))
+        if not obstacles:
+            return np.full(len(policies), np.inf)
+        state = self._evaluate(policies)
+        return self._clearance(policies, state, self._boxes(tuple(obstacles)), False)[0]
+
+    # -- the whole ---------------------------------------------------------------------------
+
+    def refine(
+        self,
+        policies: np.ndarray,
+        target: np.ndarray,
+        obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle] = (),
+    ) -> Refinement:
+        """Refine candidates toward `target`, into range and away from `obstacles`.
+
+        Args:
+            policies: (N, 15) candidates (rad, rad/s, s), e.g. a sampler's for one condition.
+            target: (2,) where they should land, m.
+            obstacles: the known boxes.
+
+        Returns:
+            `Refinement`, row for row. A candidate comes back as it came, clipped into the box,
+            where its refinement would be non-finite, land farther from the target than it
+            started (beyond `tolerance`), or leave the joint range or touch a box by the
+            proxies where the start did not.
+
+        Raises:
+            ValueError: policies not of shape (N, 15) or target not of shape (2,).
+        """
+        start = np.asarray(policies, float)
+        target = np.asarray(target, float)
+        if start.ndim != 2 or start.shape[1] != POLICY_DIM or target.shape != (2,):
+            raise ValueError(
+                f"policies must be (N, {POLICY_DIM}) and target (2,), got {start.shape} and "
+                f"{target.shape}"
+            )
+        boxes = self._boxes(tuple(obstacles)) if obstacles else None
+        clipped = np.clip(start, self.lower, self.upper)
+        refined, state, initial = self._land(clipped, target, self.iterations)
+        start_error = np.linalg.norm(initial.landing - target, axis=1)
+        clearance, slack, residuals = self._clearance(
+            refined, state, boxes, self.clearance_iterations > 0
+        )
+        short = (clearance < self.margin) | (slack < self.range_margin)
+        rows, sub = np.arange(len(start)), state
+        moved = np.flatnonzero(short) if self.clearance_iterations else rows[:0]
+        for iteration in range(self.clearance_iterations):
+            if not short.any():
+                break
+            rows, sub, residuals = rows[short], sub.take(short), residuals.of(short)
+            refined[rows] = self._constrained_step(refined[rows], sub, target, residuals)
+            if iteration + 1 == self.clearance_iterations:
+                break  # the moved rows are checked again after the landing correction
+            sub = self._evaluate(refined[rows])
+            clear, room, residuals = self._clearance(refined[rows], sub, boxes, True)
+            clearance[rows], slack[rows] = clear, room
+            short = (clear < self.margin) | (room < self.range_margin)
+        if len(moved):
+            # What the constrained steps left off the target goes back on.
+            again, sub, _ = self._land(refined[moved], target, self.iterations)
+            refined[moved] = again
+            state.put(moved, sub)
+            clearance[moved], slack[moved], _ = self._clearance(again, sub, boxes, False)
+        error = np.linalg.norm(state.landing - target, axis=1)
+        bad = ~np.isfinite(refined).all(axis=1) | ~(
+            error <= np.maximum(start_error, self.tolerance)
+        )
+        check = np.flatnonzero(bad | (slack < 0) | (clearance < 0))
+        if len(check):
+            before = initial.take(check)
+            clear, room, _ = self._clearance(clipped[check], before, boxes, False)
+            # Back to the start where refining lost what the start had: finite, on the target
+            # as near, in range or clear by the proxies.
+            revert = (
+                bad[check]
+                | ((slack[check] < 0) & (room >= 0))
+                | ((clearance[check] < 0) & (clear >= 0))
+            )
+            rows = check[revert]
+            refined[rows] = clipped[rows]
+            state.put(rows, before.take(revert))
+            error[rows], clearance[rows], slack[rows] = (
+                start_error[rows],
+                clear[revert],
+                room[revert],
+            )
+        change = np.sqrt(np.mean(((refined - start) / self.width) ** 2, axis=1))
+        return Refinement(
+            refined, state.landing.copy(), error, start_error, clearance, slack >= 0, change
+        )

@@ -1,0 +1,178 @@
+"""`CandidateRefiner` on candidates from the shipped repertoire: onto a target, inside the policy
+box and the joint range, close to where they started, and over a wall across their flight (as
+ruckig and python-fcl see it)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gpn_hil import shipped
+from gpn_hil.motion.collision import CollisionChecker
+from gpn_hil.motion.obstacles import BoxObstacle
+from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
+from gpn_hil.planning.refine import CandidateRefiner
+from gpn_hil.throw.policy import policy_lower_upper, validate_policies
+from gpn_hil.throw.torch_model import TorchForwardModel
+
+# Spread over the landing area: dense (1.0, −0.5), behind-right (−1.0, −1.0), far (2.0, −1.5),
+# to the left (1.5, 0.5).
+TARGETS = [(1.0, -0.5), (-1.0, -1.0), (2.0, -1.5), (1.5, 0.5)]
+
+
+@pytest.fixture(scope="module")
+def repertoire() -> tuple[np.ndarray, np.ndarray]:
+    with np.load(shipped.REPERTOIRE) as data:
+        return data["policies"], data["landing"]
+
+
+@pytest.fixture(scope="module")
+def refiner(model) -> CandidateRefiner:
+    return CandidateRefiner(model)
+
+
+def nearby(repertoire, target, count: int, seed: int = 0) -> np.ndarray:
+    """`count` repertoire policies that land 0.1–0.5 m from `target`."""
+    policies, landing = repertoire
+    distance = np.linalg.norm(landing - np.asarray(target), axis=1)
+    pool = np.flatnonzero((distance > 0.1) & (distance < 0.5))
+    return policies[np.random.default_rng(seed).choice(pool, count, replace=False)]
+
+
+def unit_change(model, after: np.ndarray, before: np.ndarray) -> np.ndarray:
+    """Pairwise (rows of `after`) × (rows of `before`) distances divided by the box widths."""
+    lower, upper = policy_lower_upper(model)
+    return np.linalg.norm((after[:, None] - before[None]) / (upper - lower), axis=-1)
+
+
+def checked(model, policies: np.ndarray, obstacles: tuple[BoxObstacle, ...]) -> np.ndarray:
+    """(N,) which policies ruckig retimes and python-fcl finds clear of `obstacles`."""
+    throws = ThrowRetimer(model).retime_many(policies)
+    executable = [i for i, t in enumerate(throws) if isinstance(t, RetimedThrow)]
+    reports = CollisionChecker(model, obstacles).check_many([throws[i] for i in executable])
+    clear = np.zeros(len(policies), dtype=bool)
+    clear[executable] = [report.collision_free for report in reports]
+    return clear
+
+
+def wall_across(forward, policies: np.ndarray, target: np.ndarray) -> BoxObstacle:
+    """A 5 cm wall across the robot–target line at 3/4 of the way, 5 cm taller than the median
+    height at which the policies' flights cross there: most hit it, and most could clear it."""
+    target = np.asarray(target, float)
+    direction = target / np.linalg.norm(target)
+    at = 0.75 * np.linalg.norm(target)
+    flights = forward.ball_waypoints(forward.predict(policies), 128)
+    along = flights[..., :2] @ direction
+    heights = [np.interp(at, a, f[:, 2]) for a, f in zip(along, flights, strict=True)]
+    top = float(np.median(heights)) + 0.05
+    return BoxObstacle(
+        "wall",
+        (*(at * direction), top / 2),
+        (0.025, 0.6, top / 2),
+        float(np.arctan2(direction[1], direction[0])),
+    )
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_refined_candidates_land_on_the_target(refiner, repertoire, forward, model, target):
+    start = nearby(repertoire, target, 64)
+    refined = refiner.refine(start, np.array(target))
+    validate_policies(refined.policies, model)
+    landing = forward.predict(refined.policies).landing
+    np.testing.assert_allclose(refined.landing, landing, atol=1e-12)
+    error = np.linalg.norm(landing - target, axis=1)
+    assert error.max() <= 0.01, np.sort(error)[-5:]
+    np.testing.assert_allclose(refined.error, error, atol=1e-12)
+    assert ((refined.start_error > 0.1) & (refined.start_error < 0.5)).all()
+    assert refined.in_range.all()
+    assert np.isinf(refined.clearance).all()  # no obstacles
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_refined_candidates_stay_close_and_distinct(refiner, repertoire, model, target) -> None:
+    start = nearby(repertoire, target, 64)
+    refined = refiner.refine(start, np.array(target))
+    # Root-mean-square change per component, in box widths: a median of 2.5 % (5.7 % for the
+    # throws backward to (−1, −1), whose landing is the most sensitive), 15 % at most.
+    assert np.median(refined.change) < 0.08 and refined.change.max() < 0.2
+    np.testing.assert_allclose(
+        np.diag(unit_change(model, refined.policies, start)), refined.change * np.sqrt(15)
+    )
+    # Distinct candidates stay as far apart: no pair closes in by half, and the typical pair
+    # is as far apart as before.
+    pairs = np.triu_indices(len(start), 1)
+    ratio = (
+        unit_change(model, refined.policies, refined.policies)[pairs]
+        / (unit_change(model, start, start)[pairs])
+    )
+    assert ratio.min() > 0.5 and 0.9 < np.median(ratio) < 1.1
+
+
+def test_refined_candidates_are_executable(refiner, repertoire, model) -> None:
+    start = np.concatenate([nearby(repertoire, target, 16, seed=1) for target in TARGETS])
+    targets = np.repeat(TARGETS, 16, axis=0)
+    policies = np.concatenate(
+        [refiner.refine(start[k : k + 16], targets[k]).policies for k in range(0, 64, 16)]
+    )
+    throws = ThrowRetimer(model).retime_many(policies)
+    assert sum(isinstance(t, RetimedThrow) for t in throws) >= 62
+
+
+def test_a_candidate_on_the_target_is_left_alone(refiner, repertoire, forward) -> None:
+    policies, _ = repertoire
+    # Repertoire policies well inside the box, so that the box margin does not clip them.
+    inside = np.flatnonzero(((policies > refiner.lower) & (policies < refiner.upper)).all(axis=1))
+    for policy in policies[inside[:3]]:
+        landing = forward.predict(policy).landing[0]
+        refined = refiner.refine(policy[None], landing)
+        np.testing.assert_array_equal(refined.policies[0], policy)
+        assert refined.change[0] == 0.0 and refined.error[0] < 1e-12
+
+
+def test_the_landing_jacobian_is_torch_autograds(refiner, repertoire, model) -> None:
+    start = nearby(repertoire, TARGETS[0], 32)
+    landing, jacobian = refiner.landing_jacobian(start)
+    torch_model = TorchForwardModel(model, dtype=torch.float64)
+    leaf = torch.as_tensor(start).requires_grad_()
+    expected, _ = torch_model.landing(leaf)
+    rows = [torch.autograd.grad(expected[:, k].sum(), leaf, retain_graph=True)[0] for k in (0, 1)]
+    np.testing.assert_allclose(landing, expected.detach().numpy(), atol=1e-12)
+    np.testing.assert_allclose(jacobian, torch.stack(rows, dim=1).numpy(), atol=1e-10)
+
+
+@pytest.mark.parametrize("target", [(2.0, -1.5), (1.5, -2.0)])
+def test_refinement_takes_the_flight_over_a_known_wall(
+    refiner, repertoire, forward, model, target
+) -> None:
+    start = nearby(repertoire, target, 48)
+    wall = wall_across(forward, start, np.array(target))
+    raw = checked(model, start, (wall,))
+    assert (~raw).sum() >= 24  # most of the candidates as sampled hit the wall
+
+    refined = refiner.refine(start, np.array(target), (wall,))
+    before = refiner.clearance(start, (wall,))
+    assert np.median(before) < 0 < np.median(refined.clearance)
+    # No candidate ends nearer the wall than it started, unless it clears it by the margin.
+    assert (refined.clearance >= np.minimum(before, refiner.margin) - 1e-3).all()
+    passed = checked(model, refined.policies, (wall,))
+    assert (passed & ~raw).sum() >= 0.8 * (~raw).sum()
+    assert (passed | ~raw).all()  # none that cleared the wall as sampled now fails
+    assert refined.error[passed].max() <= 0.01
+    assert refined.change.max() < 0.2
+
+    # Knowing nothing of the wall, the refinement only lands the candidates.
+    blind = refiner.refine(start, np.array(target))
+    assert checked(model, blind.policies, (wall,)).sum() < passed.sum()
+
+
+def test_refine_checks_shapes(refiner) -> None:
+    with pytest.raises(ValueError, match="policies must be"):
+        refiner.refine(np.zeros(15), np.zeros(2))
+    with pytest.raises(ValueError, match="target"):
+        refiner.refine(np.zeros((2, 15)), np.zeros(3))
+
+
+def test_clearance_without_obstacles_is_infinite(refiner, repertoire) -> None:
+    start = nearby(repertoire, TARGETS[0], 4)
+    assert np.isinf(refiner.clearance(start, ())).all()
