@@ -89,6 +89,16 @@ def robot_and_driver(backend: str, config: dict | None, tmp_path, robot_args=(),
         yield session, driver, endpoint
 
 
+def _refusing_config(tmp_path) -> list[str]:
+    """--config for a driver that is to refuse its robot: it waits its startup timeout for
+    usable joint states, then names what is wrong with the last ones. Silence counted from
+    0.1 s would let a busy machine's late state read "stopped" instead; 10 s for the first
+    states is the hang guard (a refusing driver waits all of it)."""
+    path = tmp_path / "refusing.json"
+    path.write_text(json.dumps({"startup_timeout_s": 10.0, "state_timeout_s": 30.0}))
+    return ["--config", str(path)]
+
+
 def _test_throw(model):
     with np.load(shipped.REPERTOIRE) as data:
         throw = ThrowRetimer(model).retime(data["policies"][5])
@@ -247,6 +257,7 @@ def test_driver_refuses_a_robot_whose_limits_or_names_disagree(tmp_path):
                     "--backend",
                     "ros2_control",
                     *connect,
+                    *_refusing_config(tmp_path),
                 ],
                 capture_output=True,
                 text=True,
@@ -380,7 +391,7 @@ def test_home_cli_brings_a_stopped_arm_back(model, tmp_path):
             status.close()
 
 
-def test_baxter_driver_refuses_a_robot_with_other_joint_names():
+def test_baxter_driver_refuses_a_robot_with_other_joint_names(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     connect = ["--connect", endpoint]
     with (
@@ -399,7 +410,11 @@ def test_baxter_driver_refuses_a_robot_with_other_joint_names():
         assert wait_for(lambda: names and "right_shoulder0" in names[-1], 30), names[-1:]
         states.undeclare()
         run = subprocess.run(
-            [sys.executable, "-m", "gpn_hil.drivers.daemon", "--backend", "baxter", *connect],
+            [
+                *(sys.executable, "-m", "gpn_hil.drivers.daemon", "--backend", "baxter"),
+                *connect,
+                *_refusing_config(tmp_path),
+            ],
             capture_output=True,
             text=True,
             timeout=60,
