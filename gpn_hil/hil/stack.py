@@ -15,15 +15,18 @@ published after declaring them (`local_stack`), or a publisher that matches
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 
@@ -120,6 +123,10 @@ def running(
         raise DaemonError(f"{module} exited {process.returncode}:\n" + "\n".join(daemon.log))
 
 
+# s of joint-state silence before the driver faults, when the robot is emulated on this host.
+EMULATED_ROBOT_STATE_TIMEOUT_S = 1.0
+
+
 @contextlib.contextmanager
 def local_stack(
     endpoint: str | None = None,
@@ -144,6 +151,15 @@ def local_stack(
     driver_args = [*connect, "-v", "--backend", backend, *(["--fast"] if fast else [])]
     planner_args = [*connect, "-v", *(["--model", model] if model else [])]
     with contextlib.ExitStack() as stack:
+        if BACKENDS[backend].wire_robot:
+            # The "robot" here is the pybullet emulation on this same host, whose 100 Hz joint
+            # states a busy machine can hold up for longer than the 0.1 s after which a real
+            # arm's silence is a fault; a wider window keeps the stack from faulting on this
+            # host's load. The fault itself is tested with the robot really falling silent.
+            folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+            config = folder / f"{backend}.json"
+            config.write_text(json.dumps({"state_timeout_s": EMULATED_ROBOT_STATE_TIMEOUT_S}))
+            driver_args += ["--config", str(config)]
         stack.enter_context(running("gpn_hil.interface.router", "--listen", endpoint, echo=echo))
         if BACKENDS[backend].wire_robot:
             stack.enter_context(

@@ -337,7 +337,7 @@ def test_planner_driver_robot_tracker_landing(backend):
             result, attempts = operator.throw((1.2, -1.0), 0.15, 5, seed=0)
         finally:
             operator.close()
-    assert result.status == RequestStatus.HIT, (result, attempts)
+    assert result.status == RequestStatus.HIT, [(a.outcome, a.reason, a.error_m) for a in attempts]
     final = attempts[-1]
     assert final.outcome == AttemptOutcome.HIT and final.error_m <= 0.15
     assert final.observed is not None  # the tracker's landing, attributed to this throw
