@@ -74,7 +74,10 @@ class PlannerDaemon:
         session: an open zenoh session.
         sampler: the generative model's sampler.
         candidates: policies sampled per round.
-        landing_timeout_s: how long after the throw's end to wait for the tracker.
+        landing_timeout_s: how long after the throw's end to wait for the tracker's final
+            landing event. It only bounds the wait when the tracker never reports (an event
+            that comes ends it at once), so it is generous: on a busy 2-core host the
+            emulated cameras took longer than 3 s to finish a throw.
         refine: refine the sampled candidates onto the target and clear of the known obstacles
             (`CandidatePlanner`'s `refine`).
     """
@@ -84,7 +87,7 @@ class PlannerDaemon:
         session: zenoh.Session,
         sampler: PolicySampler,
         candidates: int = 64,
-        landing_timeout_s: float = 3.0,
+        landing_timeout_s: float = 10.0,
         refine: bool = False,
     ) -> None:
         self.session = session
