@@ -64,9 +64,8 @@ def _load(payload: bytes | str, kind: str) -> dict:
     return data
 
 
-def _check_fields(cls: type, required: tuple[str, ...], data: dict, kind: str) -> None:
-    known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(data) - set(known))
+def _check_fields(known: set[str], required: tuple[str, ...], data: dict, kind: str) -> None:
+    unknown = sorted(set(data) - known)
     if unknown:
         raise RequestError(f"{kind}: unknown field(s) {unknown}; known: {sorted(known)}")
     missing = sorted(name for name in required if name not in data)
@@ -145,7 +144,7 @@ class ThrowRequest:
         data = _load(payload, "request")
         request_id = data.get("request_id")
         kind = "request" if not isinstance(request_id, str) else f"request {request_id!r}"
-        _check_fields(cls, cls.REQUIRED, data, kind)
+        _check_fields({f.name for f in fields(cls)}, cls.REQUIRED, data, kind)
         if not isinstance(request_id, str):
             raise RequestError(f"request: request_id must be a string, got {request_id!r}")
         tolerance = _finite(data.get("tolerance", 0.1), "tolerance", kind)
@@ -241,12 +240,7 @@ class AttemptReport:
         """Raises: RequestError naming the field that is wrong."""
         data = _load(payload, "attempt")
         known = {"request_id", *(f.name for f in fields(Attempt))}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise RequestError(f"attempt: unknown field(s) {unknown}")
-        missing = sorted(name for name in cls.REQUIRED if name not in data)
-        if missing:
-            raise RequestError(f"attempt: missing field(s) {missing}")
+        _check_fields(known, cls.REQUIRED, data, "attempt")
         request_id = data.pop("request_id")
         if not isinstance(request_id, str):
             raise RequestError(f"attempt: request_id must be a string, got {request_id!r}")
@@ -304,7 +298,7 @@ class RequestResult:
     def decode(cls, payload: bytes | str) -> RequestResult:
         """Raises: RequestError naming the field that is wrong."""
         data = _load(payload, "result")
-        _check_fields(cls, cls.REQUIRED, data, "result")
+        _check_fields({f.name for f in fields(cls)}, cls.REQUIRED, data, "result")
         if not isinstance(data["request_id"], str):
             raise RequestError(f"result: request_id must be a string, got {data['request_id']!r}")
         try:
