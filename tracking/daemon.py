@@ -39,6 +39,7 @@ import zenoh
 
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import (
+    DAEMON_LEASE_S,
     add_endpoint_arguments,
     declare_exact_subscriber,
     declare_publisher,
@@ -371,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --dropout must be in [0, 1), got {args.dropout}", file=sys.stderr)
         return 2
     stop = stop_on_signals()
-    with open_session(args.connect, args.listen) as session:
+    with open_session(args.connect, args.listen, lease_s=DAEMON_LEASE_S) as session:
         try:
             daemon = TrackerDaemon(session, args)
         except (ConnectionError, OSError, ValueError) as exc:

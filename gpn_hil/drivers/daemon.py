@@ -19,7 +19,7 @@ import sys
 
 from gpn_hil.drivers import BACKENDS, create_driver
 from gpn_hil.interface.arm import SafetySettings
-from gpn_hil.interface.bus import add_endpoint_arguments, open_session
+from gpn_hil.interface.bus import DAEMON_LEASE_S, add_endpoint_arguments, open_session
 from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
 
 
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(args.verbose)
     stop = stop_on_signals()
     settings = SafetySettings(max_start_jump=args.max_start_jump, watchdog_s=args.watchdog)
-    with open_session(args.connect, args.listen) as session:
+    with open_session(args.connect, args.listen, lease_s=DAEMON_LEASE_S) as session:
         overrides = {"realtime": False} if args.fast else {}
         try:
             driver = create_driver(args.backend, BaxterModel(), session, args.config, **overrides)

@@ -137,7 +137,9 @@ def oracle(ctx: Context, target: np.ndarray, wall: BoxObstacle) -> dict:
         return arrays
 
     search = [ORACLE_STARTS, "half near the target", "fcl decides"]
-    key = ctx.key("seed", "blocked_tau", extra=[target.tolist(), wall.center, *search])
+    key = ctx.key(
+        "seed", "blocked_tau", extra=[target.tolist(), wall.center, *search, ctx.refiner_digest]
+    )
     arrays = ctx.cached("blocked-oracle", key, compute)
     errors = arrays["errors"]
     return {
@@ -211,7 +213,10 @@ def run(ctx: Context) -> dict:
                 return ctx.planner_pick(pool, target, s.blocked_samples, obstacles), obstacles
 
             out = _executed(
-                ctx, f"blocked-{method}-{protocol}", [*key, method, protocol], policies_fn
+                ctx,
+                f"blocked-{method}-{protocol}",
+                [*key, ctx.method_inputs(method), protocol],
+                policies_fn,
             )
             if out is None:
                 results["methods"][f"{method}, {protocol}"] = {"thrown": 0, "hits": 0, "avoided": 0}
@@ -285,7 +290,12 @@ def retry(
             "waypoints": np.array(flights).reshape(-1, BALL_WAYPOINTS, 3),
         }
 
-    key = ctx.key("pool", "seed", "blocked_tau", extra=[target.tolist(), wall.center, method])
+    key = ctx.key(
+        "pool",
+        "seed",
+        "blocked_tau",
+        extra=[target.tolist(), wall.center, ctx.method_inputs(method)],
+    )
     arrays = ctx.cached(f"blocked-retry-{method}", key, compute)
     outcomes = arrays["outcomes"]
     hit = np.flatnonzero(outcomes == AttemptOutcome.HIT)

@@ -28,6 +28,8 @@ from gpn_hil.learning.episodes import save_npz
 from gpn_hil.learning.generative import load_sampler
 from gpn_hil.learning.generative.base import LandingArea, PolicySampler
 from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_cells, robot_keep_out
+from gpn_hil.planning import refine
+from gpn_hil.robot import geometry
 from gpn_hil.robot.baxter import BaxterModel
 
 # Methods sampled from a distribution, in the order they are reported. "GPN+R" is the GPN's
@@ -129,6 +131,11 @@ class Context:
                 ("flow", self.flow),
             )
         }
+        # What a refined method's results depend on beyond the inputs: the refiner's code (and
+        # the geometry its proxies are built from), so that a changed refiner is recomputed.
+        self.refiner_digest = hashlib.sha256(
+            b"".join(Path(str(module.__file__)).read_bytes() for module in (refine, geometry))
+        ).hexdigest()[:16]
         self.occlusion_area = self._occlusion_area()
         self.cells = occlusion_cells(self.occlusion(0.0))
         self._executor: Executor | None = None
@@ -165,6 +172,10 @@ class Context:
         if self._executor is not None:
             self._executor.close()
             self._executor = None
+
+    def method_inputs(self, method: str) -> str:
+        """The method's name for a stage key: `REFINED` with the refiner's digest."""
+        return f"{method}@{self.refiner_digest}" if method == REFINED else method
 
     def key(self, *fields: str, extra: object = None) -> str:
         """Digest of the named settings, the input files and `extra`."""
@@ -227,7 +238,7 @@ class Context:
         if method not in self._pools:
             self._pools[method] = self.executed_pool(
                 f"pool-{method}",
-                self.key("grid", "pool", "seed", extra=method),
+                self.key("grid", "pool", "seed", extra=self.method_inputs(method)),
                 lambda: self.draw(method, self.targets, self.settings.pool),
             )
         return self._pools[method]

@@ -69,7 +69,12 @@ def run(ctx: Context) -> dict:
 
             pool = ctx.executed_pool(
                 f"heldout-{part}-{method}",
-                ctx.key("heldout", "throws", "seed", extra=[part, method, targets.tolist()]),
+                ctx.key(
+                    "heldout",
+                    "throws",
+                    "seed",
+                    extra=[part, ctx.method_inputs(method), targets.tolist()],
+                ),
                 draw,
             )
             rows = per_target(ctx, pool, choose(ctx, pool, RAW), targets)

@@ -108,6 +108,11 @@ def run(ctx: Context) -> dict:
     return results
 
 
+def _points(points: np.ndarray) -> str:
+    """'(x, y), (x, y)' in m, or 'no target' for none."""
+    return ", ".join(f"({x:.2f}, {y:.2f})" for x, y in points) or "no target"
+
+
 def _tau_index(ctx: Context, tau: float = 0.2) -> int:
     return int(np.argmin(np.abs(np.asarray(ctx.settings.taus) - tau)))
 
@@ -179,6 +184,10 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
         )
     refined = raw[REFINED]
     tight = _tau_index(ctx, 0.1)
+    # The refined raw throws python-fcl finds free, and the targets where none is.
+    pool = ctx.pool(REFINED)
+    free = pool.checks.free.reshape(pool.shape)[:, : s.throws]
+    refined_free, stuck = float(free.mean()), ctx.targets[~free.any(axis=1)]
     rows.append(
         Claim(
             f"(this stack's target) GPN + refinement: SuccessesProportion(k = {s.ks[k_low]}, "
@@ -193,9 +202,10 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
                 refined[:, k_low, tight].mean() >= 0.9
                 and (refined[:, :, ti].mean(axis=0) >= qd.mean(axis=0)).all()
             ),
-            f"refined throws land on the target when they fly, but as in Experiment 1 about a "
-            f"third of them collide with the robot itself (raw: no fcl filter), so with no "
-            f"obstacles only {open_hits[REFINED]:.0%} of targets get one within {tau:g} m; the "
+            f"refined throws land on the target when they fly, but {1 - refined_free:.0%} of "
+            f"them collide with the robot itself (raw: no fcl filter), and all of them do at "
+            f"{_points(stuck)}; so with no obstacles only {open_hits[REFINED]:.0%} of targets "
+            f"get one within {tau:g} m; the "
             f"landing projection on flow's samples (flow+P), closer to the data, has "
             f"{raw[PROJECTED_FLOW][:, k_low, tight].mean():.2f} at k = {s.ks[k_low]}, "
             f"τ = {s.taus[tight]:g}",

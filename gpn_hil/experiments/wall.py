@@ -125,14 +125,16 @@ def _throws(
             arrays.update(Outcomes.concatenate(outcomes).to_arrays(""))
         return arrays
 
-    key = ctx.key("throws", "pool", "seed", extra=[method, protocol, index, wall.center])
+    key = ctx.key(
+        "throws", "pool", "seed", extra=[ctx.method_inputs(method), protocol, index, wall.center]
+    )
     return ctx.cached(f"wall-{index}-{method}-{protocol}", key, compute)
 
 
 def measures(ctx: Context, per_setup: list[tuple[np.ndarray, dict]]) -> dict:
     """A method's measures over the setups; missing throws (refused, too few) are misses."""
     s = ctx.settings
-    rmse, spread, hits, collided, executed = [], [], [], [], 0
+    rmse, spread, hits, collided, executed, worst = [], [], [], [], 0, 0.0
     for target, arrays in per_setup:
         if int(arrays["count"]) == 0:
             rmse.append(float("nan"))
@@ -142,6 +144,8 @@ def measures(ctx: Context, per_setup: list[tuple[np.ndarray, dict]]) -> dict:
         out = Outcomes.from_arrays(arrays, "")
         errors = out.errors(np.broadcast_to(target, out.landing.shape))
         rmse.append(metrics.rmse(errors))
+        landed = errors[np.isfinite(errors)]
+        worst = max(worst, float(landed.max())) if len(landed) else worst
         spread.append(metrics.diversity(out.waypoints[out.executed]))
         hit = out.clean & (errors <= s.wall_tau)
         hits.append(np.pad(hit, (0, s.throws - len(hit))))
@@ -149,6 +153,7 @@ def measures(ctx: Context, per_setup: list[tuple[np.ndarray, dict]]) -> dict:
         executed += int(out.executed.sum())
     return {
         "error_m": float(np.nanmean(rmse)) if np.isfinite(rmse).any() else float("nan"),
+        "largest_error_m": worst,
         "diversity_m": float(np.mean(spread)),
         "collision_rate": float(np.mean(collided)) if collided else 0.0,
         "executed_share": executed / (s.throws * len(per_setup)),
@@ -194,6 +199,14 @@ def claims(ctx: Context, results: dict) -> list[Claim]:
             f"lowest error: {most_accurate} {raw[most_accurate]['error_m']:.3f} m; GPN "
             f"{raw['GPN']['error_m']:.3f} m",
             most_accurate != "GPN",
+            f"the error is the RMSE of every executed throw, also those the wall or the robot "
+            f"deflects: GPN + refinement hit {sum(raw[REFINED]['hits_per_setup'])} of "
+            f"{ctx.settings.throws * len(raw[REFINED]['hits_per_setup'])} "
+            f"({raw[REFINED]['hits_per_setup']} per setup) and the GPN "
+            f"{sum(raw['GPN']['hits_per_setup'])} ({raw['GPN']['hits_per_setup']}), yet GPN + "
+            f"refinement's error is {raw[REFINED]['error_m']:.3f} m: its farthest throw landed "
+            f"{raw[REFINED]['largest_error_m']:.2f} m from the target (the GPN's "
+            f"{raw['GPN']['largest_error_m']:.2f} m)",
         ),
         Claim(
             f"the GPN's SuccessesProportion(k={k}, τ={tau:g}) is the best overall",

@@ -51,11 +51,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+import zenoh
 
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import ExecutionOutcome
 from gpn_hil.interface.arm_client import ArmClient, CommandRefusedError, DriverLostError
 from gpn_hil.interface.bus import (
+    DAEMON_LEASE_S,
     add_endpoint_arguments,
     declare_exact_subscriber,
     declare_publisher,
@@ -374,6 +376,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def another_planner(session: zenoh.Session) -> bool:
+    """Whether another planner's liveliness token (`messages.PLANNER_ALIVE_KEY`) is live where
+    `session` is connected: a liveliness query, answered from what the router knows. Two
+    planners starting at the same instant can both miss each other."""
+    replies = session.liveliness().get(messages.PLANNER_ALIVE_KEY, timeout=2.0)
+    return any(reply.ok is not None for reply in replies)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `gpn-hil-planner`."""
     from gpn_hil.learning.generative import load_sampler
@@ -390,7 +400,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     stop = stop_on_signals()
-    with open_session(args.connect, args.listen) as session:
+    with open_session(args.connect, args.listen, lease_s=DAEMON_LEASE_S) as session:
+        if another_planner(session):
+            print(
+                f"error: another planner serves this stack (its {messages.PLANNER_ALIVE_KEY} "
+                "token is live): two would both answer every request; stop it first",
+                file=sys.stderr,
+            )
+            return 2
         daemon = PlannerDaemon(session, sampler, args.candidates, refine=args.refine)
         print(f"gpn-hil-planner ({sampler.meta['model']}): ready", flush=True)
         while not stop.is_set():

@@ -24,16 +24,24 @@ import zenoh
 
 from gpn_hil.interface import messages
 
+DAEMON_LEASE_S = 2.0
+"""The link lease the daemons announce, s (zenoh's default: 10 s). What a daemon announces is
+what its router waits before it drops the daemon's silent link, and with it the daemon's
+liveliness token (`messages.PLANNER_ALIVE_KEY`): a planner behind a cut link (a TCP proxy that
+stops forwarding, `tests/interface/test_bus.py`) was gone for its clients after 1.5 s with this
+lease and after 9.0 s with the default. zenoh sends keep-alives four times per lease."""
+
 
 def session_config(
     connect: list[str] | None = None,
     listen: list[str] | None = None,
     user: str | None = None,
     password: str | None = None,
+    lease_s: float | None = None,
 ) -> zenoh.Config:
     """A zenoh config: a client when it only connects, else a peer; only the given endpoints
     (no scouting) if any are given; user/password authentication when credentials are given or
-    set in the environment."""
+    set in the environment; the link lease it announces, when given (e.g. `DAEMON_LEASE_S`)."""
     config = zenoh.Config()
     # A session that only connects (to a router, or to a daemon that listens) is a client: all
     # its traffic then goes through what it connects to, so the router's access control and
@@ -53,6 +61,10 @@ def session_config(
         config.insert_json5(
             "transport/auth/usrpwd", json.dumps({"user": user, "password": password})
         )
+    if lease_s is not None:
+        if not lease_s > 0:
+            raise ValueError(f"lease_s must be > 0, got {lease_s}")
+        config.insert_json5("transport/link/tx/lease", json.dumps(round(lease_s * 1000)))
     return config
 
 
@@ -61,9 +73,10 @@ def open_session(
     listen: list[str] | None = None,
     user: str | None = None,
     password: str | None = None,
+    lease_s: float | None = None,
 ) -> zenoh.Session:
-    """An open zenoh session (a context manager; close it)."""
-    return zenoh.open(session_config(connect, listen, user, password))
+    """An open zenoh session (a context manager; close it); see `session_config`."""
+    return zenoh.open(session_config(connect, listen, user, password, lease_s))
 
 
 def endpoint_in_use(endpoint: str) -> bool:

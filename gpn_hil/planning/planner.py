@@ -133,7 +133,11 @@ class CandidatePlanner:
         self.sampler = sampler
         self.model = model
         self.candidates, self.check_batch, self.rounds = candidates, check_batch, rounds
-        self.refiner = CandidateRefiner(model) if refine else None
+        # Without the robot's own body (python-fcl checks it on every candidate anyway): with
+        # it, request → first trajectory took 81 / 172 ms (p50 / p99) against 63 / 119 ms
+        # without (benchmarks/hil_latency.py --requests 100, one session), while the flow
+        # model's refined candidates were 89.6 % fcl-free against 83.2 %.
+        self.refiner = CandidateRefiner(model, avoid_body=False) if refine else None
         self.forward = ForwardModel(model)
         self.retimer = ThrowRetimer(model)
         self._checkers: OrderedDict[tuple, CollisionChecker] = OrderedDict()
@@ -202,7 +206,11 @@ class CandidatePlanner:
                 error = np.where(np.isfinite(refinement.error), refinement.error, np.inf)
                 # Within the refiner's tolerance every candidate is on the target: try first
                 # those the proxies find clear and in range, and of them the least changed.
-                doubtful = (refinement.clearance < 0) | ~refinement.in_range
+                doubtful = (
+                    (refinement.clearance < 0)
+                    | (refinement.body_clearance < 0)
+                    | ~refinement.in_range
+                )
                 ranking = np.lexsort(
                     (refinement.change, doubtful, np.maximum(error, self.refiner.tolerance))
                 )

@@ -28,7 +28,20 @@ still moved:
   are pushed through it, not over it; the axes e_k × u (box edge × chord direction) measure the
   way over the top or round the side;
 - and the arm: spheres covering the collision shapes of the moving links and the held ball, on
-  the link frames at a few times of the Eq. 3 cubic and of the follow-through.
+  the link frames at a few times of the Eq. 3 cubic and of the follow-through;
+- unless `avoid_body=False`, and whether or not obstacles are known, the robot's own torso
+  and pedestal, against the arm's spheres (the pairs the collision check reports) and the
+  ball's flight: each hull as a few supporting planes (`supporting_planes`), whose largest
+  distance is a lower bound of the true one. The GPN's raw samples swing the upper elbow into
+  the torso and throw the ball into the pedestal; refined with this, 78.8 % of the projected
+  GPN's grid samples are fcl-free, against 64.0 % without (`benchmarks/gpn_feasibility.py
+  --refine`). It costs time: refining 64 flow samples with no obstacles took 12.9 ms median,
+  against 4.7 ms without it, in one session of `benchmarks/refine_speed.py` on this tree and
+  the one before; so the live planner, whose candidates python-fcl filters anyway, leaves it
+  off (`CandidatePlanner`). The arm's links against each other are left out: on every
+  repertoire throw (all fcl-free) some sphere of a link overlaps one of a link two joints away
+  (the upper elbow's and the upper forearm's), so sphere pairs cannot tell a folded elbow
+  from a contact.
 
 These are proxies that only steer: python-fcl on ruckig's retimed trajectory stays the check
 (`gpn_hil.planning.planner.CandidatePlanner`).
@@ -49,9 +62,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from gpn_hil.motion.collision import BALL
 from gpn_hil.motion.obstacles import BoxObstacle
 from gpn_hil.robot.baxter import TOOL_LINK, BaxterModel
-from gpn_hil.robot.geometry import robot_geometry
+from gpn_hil.robot.geometry import robot_geometry, supporting_planes
 from gpn_hil.robot.kinematics import ArmKinematics
 from gpn_hil.throw.ballistics import flight_to_floor
 from gpn_hil.throw.policy import (
@@ -68,6 +82,13 @@ _PARALLEL = 1e-6
 # Below this √(v_z² + 2 g h), m/s, the flight time has no useful derivative (a ball released
 # at touchdown height).
 _MIN_ROOT = 1e-9
+# The robot's own hulls (torso, pedestal) are proxied by `supporting_planes` merged within this
+# angle. Measured on 300 repertoire throws (all fcl-free): the torso's 1,252 triangles become 22
+# planes, its median smallest clearance to the arm's spheres 1.72 cm (1.98 cm with every face),
+# and the check is 2-3 times faster than with 58 planes at 15 degrees.
+_HULL_MERGE_DEG = 25.0
+# Points of the ball's flight checked against the robot's own hulls.
+_BODY_FLIGHT_POINTS = 33
 # Follow-through samples, as θ_T + k T θ̇_T: a linear deceleration to rest over T is at
 # θ_T + 3/8 T θ̇_T halfway and at θ_T + 1/2 T θ̇_T at the end.
 _FOLLOW_THROUGH = (0.375, 0.5)
@@ -85,6 +106,11 @@ class Refinement:
         clearance: (N,) smallest proxy distance between the ball (in flight or held) or the
             arm's spheres and any known box, m; negative where the proxy penetrates; +inf
             without obstacles. Refinement aims for at least the refiner's `margin`.
+        body_clearance: (N,) smallest proxy distance between the arm's spheres (at the places
+            of the approach and the follow-through) or the ball's flight and the robot's own
+            torso and pedestal, m, for the pairs the collision check reports; a lower bound of
+            the spheres' true distance; +inf when the refiner does not `avoid_body`.
+            Refinement aims for at least `body_margin`.
         in_range: (N,) whether the Eq. 3 approach and the follow-through stay inside the
             joint range (the proxy of ruckig's range check).
         change: (N,) root-mean-square change of the 15 components, each divided by the width
@@ -96,6 +122,7 @@ class Refinement:
     error: np.ndarray
     start_error: np.ndarray
     clearance: np.ndarray
+    body_clearance: np.ndarray
     in_range: np.ndarray
     change: np.ndarray
 
@@ -143,6 +170,102 @@ class _Boxes:
 
 
 @dataclass(frozen=True)
+class _Hull:
+    """One of the robot's own static hulls as its supporting planes (`supporting_planes`).
+
+    Attributes:
+        name: the link. normals: (K, 3) unit normals. offsets: (K,) supports, m: a point x is
+            inside where normals x ≤ offsets. arm: (S,) whether the arm's sphere s may not touch
+            it (the pairs the collision check reports). low, high: (3,) its bounding box, m.
+    """
+
+    name: str
+    normals: np.ndarray
+    offsets: np.ndarray
+    arm: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+
+    def box_distance(self, points: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
+        """(...) distance of spheres (centres (..., 3), radii broadcastable to (...)) from the
+        hull's bounding box, m: a lower bound of their distance from the hull."""
+        outside = np.maximum(np.maximum(self.low - points, points - self.high), 0.0)
+        return np.linalg.norm(outside, axis=-1) - radius
+
+    def plane_distance(
+        self, points: np.ndarray, radius: np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(Q,) the largest distance of spheres (centres (Q, 3), radii (Q,) or scalar) beyond
+        the planes, m (a lower bound of their distance from the hull), and (Q,) that plane."""
+        faces = points @ self.normals.T - self.offsets  # (Q, K)
+        best = faces.argmax(axis=-1)
+        return faces[np.arange(len(best)), best] - radius, best
+
+    def distance(
+        self, points: np.ndarray, radius: float, near: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Lower bounds of the distance of spheres of one radius from the hull: by the box,
+        and by the planes where the box's is under `near`.
+
+        Args:
+            points: (..., 3) sphere centres, m. radius: m. near: m.
+
+        Returns:
+            (...) distance, m, and (...) the index of the plane measured (-1: the box's).
+        """
+        distance = self.box_distance(points, radius)
+        face = np.full(distance.shape, -1)
+        close = distance < near
+        if close.any():
+            distance[close], face[close] = self.plane_distance(points[close], radius)
+        return distance, face
+
+
+def _robot_body(model: BaxterModel, sphere_links: tuple[str, ...]) -> tuple[_Hull, ...]:
+    """The static convex hulls of the robot's collision model (torso, pedestal)."""
+    geometry = robot_geometry(model)
+    kinematics = geometry.kinematics
+    hulls = []
+    for shape in geometry.shapes:
+        if shape.kind != "convex" or kinematics.driver[shape.link] >= 0:
+            continue
+        assert shape.vertices is not None  # every convex shape has its hull's vertices
+        pose = kinematics.link_pose(shape.link) @ shape.origin
+        world = shape.vertices @ pose[:3, :3].T + pose[:3, 3]
+        normals, offsets = supporting_planes(world, _HULL_MERGE_DEG)
+        checked = np.array([not geometry.is_allowed(link, shape.link) for link in sphere_links])
+        hulls.append(
+            _Hull(shape.link, normals, offsets, checked, world.min(axis=0), world.max(axis=0))
+        )
+    return tuple(hulls)
+
+
+@dataclass(frozen=True)
+class _ArmPlaces:
+    """The arm's spheres at the places checked: a few points of the Eq. 3 cubic and of the
+    follow-through, for n policies at P places each.
+
+    Attributes:
+        blend, lead, lead_time: (n, P) each place is θ_0 + blend (θ_T − θ_0) + lead θ̇_T, and
+            lead_time θ̇_T is its derivative by t_T.
+        rate: (n, 7) the policies' release velocities θ̇_T, rad/s.
+        frames: (n·P, 7, 4, 4) joint frames, row-major by (policy, place).
+        centers: (n·P, S, 3) the spheres' centres, m.
+    """
+
+    blend: np.ndarray
+    lead: np.ndarray
+    lead_time: np.ndarray
+    rate: np.ndarray
+    frames: np.ndarray
+    centers: np.ndarray
+
+    @property
+    def places(self) -> int:
+        return self.blend.shape[1]
+
+
+@dataclass(frozen=True)
 class _Residuals:
     """Shortfalls, one per (candidate, what falls short).
 
@@ -184,7 +307,9 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def _arm_spheres(model: BaxterModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _arm_spheres(
+    model: BaxterModel,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
     """Spheres covering the moving collision shapes and the held ball.
 
     A cylinder (or box) of length L along its longest axis and cross-section radius r becomes
@@ -193,17 +318,19 @@ def _arm_spheres(model: BaxterModel) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
     Returns:
         driver (S,) the arm joint each sphere moves with, centre (S, 3) in that joint's frame
-        (after its rotation), m, and radius (S,), m.
+        (after its rotation), m, radius (S,), m, and the link each covers ('ball' for the ball).
     """
     geometry = robot_geometry(model)
     kinematics = geometry.kinematics
     drivers: list[int] = []
     centers: list[np.ndarray] = []
     radii: list[float] = []
+    links: list[str] = []
     for shape in geometry.shapes:
         driver = kinematics.driver[shape.link]
         if driver < 0:
             continue
+        before = len(drivers)
         to_driver = kinematics.offset[shape.link] @ shape.origin
         if shape.kind == "cylinder":
             cross, length, axis = shape.size[0], shape.size[1], np.array([0.0, 0.0, 1.0])
@@ -216,17 +343,20 @@ def _arm_spheres(model: BaxterModel) -> tuple[np.ndarray, np.ndarray, np.ndarray
             drivers.append(driver)
             centers.append((kinematics.offset[shape.link] @ np.r_[shape.center, 1.0])[:3])
             radii.append(shape.radius)
+            links.append(shape.link)
             continue
         pieces = int(min(3, max(1, np.ceil(length / (2 * cross)))))
         for offset in (np.arange(pieces) + 0.5) / pieces * length - length / 2:
             drivers.append(driver)
             centers.append((to_driver @ np.r_[offset * axis, 1.0])[:3])
             radii.append(float(np.hypot(cross, length / (2 * pieces))))
+        links += [shape.link] * (len(drivers) - before)
     ball = np.asarray(model.config.ball.offset_in_gripper, float)
     drivers.append(kinematics.driver[TOOL_LINK])
     centers.append((kinematics.offset[TOOL_LINK] @ np.r_[ball, 1.0])[:3])
     radii.append(model.ball_radius)
-    return np.array(drivers), np.array(centers), np.array(radii)
+    links.append(BALL)
+    return np.array(drivers), np.array(centers), np.array(radii), tuple(links)
 
 
 class CandidateRefiner:
@@ -244,6 +374,11 @@ class CandidateRefiner:
         box_margin: share of each component's box width kept clear at both limits.
         margin: clearance from the boxes the null-space steps aim for, m, beyond the ball's or a
             sphere's radius.
+        body_margin: clearance from the robot's own torso and pedestal the null-space steps aim
+            for, m: smaller than `margin`, as the start pose holds the upper elbow 1.7 cm from
+            the torso by the proxy (and 14 % of 300 repertoire throws, all fcl-free, come
+            within 1 cm). Raw projected-GPN samples refined (`benchmarks/gpn_feasibility.py
+            --refine`): 0.005 m left 78.8 % fcl-free, 0.01 m 78.0 %, 0 m 77.6 %.
         range_margin: slack to the joint limits the null-space steps aim for, rad. ruckig's
             approach swings up to a few hundredths of a rad farther than the Eq. 3 cubic; at
             0.01 rad 7 % of refined far throws were refused, at 0.05 rad 2 %.
@@ -254,6 +389,8 @@ class CandidateRefiner:
         flight_segments: chords of the ball's flight checked against the boxes.
         arm_phases: fractions s of t_T at which the Eq. 3 cubic places the arm's spheres (the
             follow-through adds two more places).
+        avoid_body: steer clear of the robot's own torso and pedestal as well (else
+            `Refinement.body_clearance` is +inf and the body is left to python-fcl).
 
     Raises:
         ValueError: a setting out of its range.
@@ -268,11 +405,13 @@ class CandidateRefiner:
         max_step: float = 0.3,
         box_margin: float = 1e-3,
         margin: float = 0.03,
+        body_margin: float = 0.005,
         range_margin: float = 0.05,
         clearance_iterations: int = 4,
         clearance_step: float = 0.1,
         flight_segments: int = 16,
         arm_phases: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0),
+        avoid_body: bool = True,
     ) -> None:
         if iterations < 1 or clearance_iterations < 0 or flight_segments < 1:
             raise ValueError("iterations and flight_segments must be ≥ 1, clearance steps ≥ 0")
@@ -280,11 +419,12 @@ class CandidateRefiner:
             raise ValueError("tolerance, max_step and clearance_step must be > 0")
         if not (damping >= 0 and 0 <= box_margin < 0.5):
             raise ValueError("damping must be ≥ 0 and box_margin in [0, 0.5)")
-        if margin < 0 or range_margin < 0 or not all(0 < s <= 1 for s in arm_phases):
+        if min(margin, body_margin, range_margin) < 0 or not all(0 < s <= 1 for s in arm_phases):
             raise ValueError("margins must be ≥ 0 and arm phases in (0, 1]")
         self.model = model
         self.iterations, self.tolerance, self.damping = iterations, tolerance, damping
         self.max_step, self.margin, self.range_margin = max_step, margin, range_margin
+        self.body_margin = body_margin
         self.clearance_iterations, self.clearance_step = clearance_iterations, clearance_step
         # The chain of `ArmKinematics.joint_steps` with each joint's Rodrigues terms folded into
         # constants, as `gpn_hil.throw.torch_model` does: T_i Rot(a_i, q) = F_i + sin q F_i K_i
@@ -316,7 +456,19 @@ class CandidateRefiner:
         self._blend, self._lead = 3 * s**2 - 2 * s**3, s**3 - s**2
         self._links = robot_geometry(model).kinematics
         self._link_axes = self._links.joint_axes  # (7, 3), each in its joint's frame
-        self._sphere_driver, self._sphere_center, self._sphere_radius = _arm_spheres(model)
+        self._sphere_driver, self._sphere_center, self._sphere_radius, links = _arm_spheres(model)
+        self._body = _robot_body(model, links) if avoid_body else ()
+        # Per joint, a sphere bounding the spheres it moves (in its frame): a cheap first look.
+        members = [self._sphere_driver == joint for joint in range(7)]
+        group_center = np.array([self._sphere_center[m].mean(axis=0) for m in members])
+        self._group_homogeneous = np.c_[group_center, np.ones(7)]
+        self._group_radius = np.array(
+            [
+                np.max(np.linalg.norm(self._sphere_center[m] - c, axis=1) + self._sphere_radius[m])
+                for m, c in zip(members, group_center, strict=True)
+            ]
+        )
+        self._body_fractions = np.linspace(0.0, 1.0, _BODY_FLIGHT_POINTS)
         self._sphere_homogeneous = np.c_[self._sphere_center, np.ones(len(self._sphere_center))]
         # Nothing on the arm gets farther from joint 0 (s0), which stays put, than its chain.
         frames = self._links.joint_frames(self._start[None])[0]
@@ -641,21 +793,9 @@ class CandidateRefiner:
         )
         return clearance, _Residuals(row, self.margin - pair[short], gradient)
 
-    def _arm_clearance(
-        self, policies: np.ndarray, boxes: _Boxes, gradients: bool
-    ) -> tuple[np.ndarray, _Residuals]:
-        """Clearance of the arm's spheres, along the Eq. 3 cubic and the follow-through, from
-        the boxes within the arm's reach.
-
-        Returns:
-            (n,) the smallest clearance per candidate, m (+inf with no box near), and, when
-            `gradients`, the shortfalls below `margin` (else none).
-        """
+    def _arm_places(self, policies: np.ndarray) -> _ArmPlaces:
+        """The arm's spheres at the places of the Eq. 3 cubic and of the follow-through."""
         n = len(policies)
-        clearance = np.full(n, np.inf)
-        reachable = boxes.reachable
-        if not len(reachable):
-            return clearance, _Residuals.none()
         theta, rate = policies[:, POSITIONS], policies[:, VELOCITIES]
         t_T = policies[:, RELEASE_TIME]
         # Each place is θ_0 + A (θ_T − θ_0) + B θ̇_T, and C θ̇_T is its derivative by t_T.
@@ -669,13 +809,50 @@ class CandidateRefiner:
             + A[..., None] * (theta - self._start)[:, None]
             + B[..., None] * rate[:, None]
         )
-        places = q.shape[1]
         frames = self._links.joint_frames(q.reshape(-1, 7))  # (M = n·places, 7, 4, 4)
         # Sphere centres in homogeneous coordinates through their joints' frames. (One BLAS
         # product over all frames is faster alone but stalls for ms when the cores are busy.)
         centers = np.einsum(
             "msij,sj->msi", frames[:, self._sphere_driver, :3], self._sphere_homogeneous
         )  # (M, S, 3)
+        return _ArmPlaces(A, B, C, rate, frames, centers)
+
+    def _sphere_gradient(
+        self, arm: _ArmPlaces, config: np.ndarray, sphere: np.ndarray, world: np.ndarray
+    ) -> np.ndarray:
+        """(R, 15) derivative of a distance by the policy, for spheres `sphere` (R,) at places
+        `config` (R,) (as row · places + place) whose distances change by `world` (R, 3) per
+        metre the sphere's centre moves."""
+        row, place = np.divmod(config, arm.places)
+        # d centre / d θ_j = a_j × (c − o_j) for the joints up to the sphere's driver.
+        f = arm.frames[config]  # (R, 7, 4, 4)
+        axes = np.einsum("rkij,kj->rki", f[:, :, :3, :3], self._link_axes)
+        d_center = _cross(axes, arm.centers[config, sphere][:, None, :] - f[:, :, :3, 3])
+        moved = np.arange(7) <= self._sphere_driver[sphere][:, None]  # (R, 7)
+        d_q = np.einsum("ri,rji->rj", world, d_center) * moved  # (R, 7) by θ at that place
+        gradient = np.zeros((len(row), POLICY_DIM))
+        gradient[:, POSITIONS] = arm.blend[row, place, None] * d_q
+        gradient[:, VELOCITIES] = arm.lead[row, place, None] * d_q
+        gradient[:, RELEASE_TIME] = arm.lead_time[row, place] * np.einsum(
+            "rj,rj->r", d_q, arm.rate[row]
+        )
+        return gradient
+
+    def _arm_clearance(
+        self, arm: _ArmPlaces, boxes: _Boxes, gradients: bool
+    ) -> tuple[np.ndarray, _Residuals]:
+        """Clearance of the arm's spheres, along the Eq. 3 cubic and the follow-through, from
+        the boxes within the arm's reach.
+
+        Returns:
+            (n,) the smallest clearance per candidate, m (+inf with no box near), and, when
+            `gradients`, the shortfalls below `margin` (else none).
+        """
+        clearance = np.full(len(arm.rate), np.inf)
+        reachable = boxes.reachable
+        if not len(reachable):
+            return clearance, _Residuals.none()
+        centers = arm.centers
         # Only (place, box) pairs whose bounding boxes meet are measured sphere by sphere.
         reach = self._sphere_radius.max() + self.margin
         low, high = centers.min(axis=1) - reach, centers.max(axis=1) + reach
@@ -696,7 +873,7 @@ class CandidateRefiner:
         )  # (P, S)
         sphere = distance.argmin(axis=1)
         pair = distance[np.arange(len(config)), sphere]
-        row, place = np.divmod(config, places)
+        row = config // arm.places
         np.minimum.at(clearance, row, pair)
         if not gradients:
             return clearance, _Residuals.none()
@@ -706,7 +883,7 @@ class CandidateRefiner:
         first[1:] = (np.diff(row[order]) != 0) | (np.diff(column[order]) != 0)
         pick = order[first]
         pick = pick[pair[pick] < self.margin]
-        row, place, sphere, box = row[pick], place[pick], sphere[pick], box[pick]
+        sphere, box = sphere[pick], box[pick]
         over = np.maximum(excess[pick, sphere], 0.0)
         norm = np.linalg.norm(over, axis=-1)
         direction = np.where(
@@ -715,28 +892,97 @@ class CandidateRefiner:
             np.eye(3)[excess[pick, sphere].argmax(axis=-1)],
         ) * np.sign(local[pick, sphere])
         world = np.einsum("rij,rj->ri", boxes.rotation[box], direction)  # d distance / d centre
-        # d centre / d θ_j = a_j × (c − o_j) for the joints up to the sphere's driver.
-        f = frames[config[pick]]  # (R, 7, 4, 4)
-        axes = np.einsum("rkij,kj->rki", f[:, :, :3, :3], self._link_axes)
-        d_center = _cross(axes, centers[config[pick], sphere][:, None, :] - f[:, :, :3, 3])
-        moved = np.arange(7) <= self._sphere_driver[sphere][:, None]  # (R, 7)
-        d_q = np.einsum("ri,rji->rj", world, d_center) * moved  # (R, 7) by θ at that place
-        gradient = np.zeros((len(row), POLICY_DIM))
-        gradient[:, POSITIONS] = A[row, place, None] * d_q
-        gradient[:, VELOCITIES] = B[row, place, None] * d_q
-        gradient[:, RELEASE_TIME] = C[row, place] * np.einsum("rj,rj->r", d_q, rate[row])
-        return clearance, _Residuals(row, self.margin - pair[pick], gradient)
+        gradient = self._sphere_gradient(arm, config[pick], sphere, world)
+        return clearance, _Residuals(row[pick], self.margin - pair[pick], gradient)
+
+    def _body_clearance(
+        self, arm: _ArmPlaces, state: _State, gradients: bool
+    ) -> tuple[np.ndarray, _Residuals]:
+        """Clearance of the arm's spheres (at their places) and of the ball's flight from the
+        robot's own hulls: the largest supporting-plane distance, less the radius (`_Hull`).
+
+        Returns:
+            (n,) the smallest clearance per candidate, m, and, when `gradients`, the shortfalls
+            below `body_margin`: per (candidate, hull) one for the arm and one for the ball.
+            Spheres farther than `body_margin` from a hull's box are measured by that box.
+        """
+        n, places = len(arm.rate), arm.places
+        clearance = np.full(n, np.inf)
+        t = state.flight[:, None, None] * self._body_fractions[:, None]  # (n, F, 1)
+        gravity = np.array([0.0, 0.0, -0.5 * self.gravity])
+        points = state.position[:, None] + state.velocity[:, None] * t + gravity * t**2
+        group_centers = np.einsum(
+            "mgij,gj->mgi", arm.frames[:, :, :3], self._group_homogeneous
+        )  # (M, 7, 3): the bounding sphere of each joint's spheres
+        parts = []
+        for hull in self._body:
+            # Arm: (M, S) distance of each sphere it may not touch, at each place; a sphere
+            # whose joint's bounding sphere is beyond `body_margin` from the hull's box is
+            # measured by that (a lower bound of its own distance, and not short).
+            by_group = hull.box_distance(group_centers, self._group_radius)  # (M, 7)
+            distance = np.where(hull.arm, by_group[:, self._sphere_driver], np.inf)
+            face = np.full(distance.shape, -1)
+            place, sphere = np.nonzero(
+                (by_group < self.body_margin)[:, self._sphere_driver] & hull.arm
+            )
+            distance[place, sphere], face[place, sphere] = hull.plane_distance(
+                arm.centers[place, sphere], self._sphere_radius[sphere]
+            )
+            spheres = len(self._sphere_radius)
+            distance = distance.reshape(n, -1)  # (n, P·S)
+            worst = distance.argmin(axis=1)
+            arm_pair = distance[np.arange(n), worst]
+            # Ball: (n, F) distance of each point of its flight.
+            ball_distance, flight_face = hull.distance(points, self.ball_radius, self.body_margin)
+            point = ball_distance.argmin(axis=1)
+            ball_pair = ball_distance[np.arange(n), point]
+            clearance = np.minimum(clearance, np.minimum(arm_pair, ball_pair))
+            if not gradients:
+                continue
+            # Short of `body_margin` (< `near`): measured by a plane, whose normal is the
+            # distance's gradient by the centre.
+            row = np.flatnonzero(arm_pair < self.body_margin)
+            place, sphere = np.divmod(worst[row], spheres)
+            config = row * places + place
+            normal = hull.normals[face[config, sphere]]  # (R, 3)
+            gradient = self._sphere_gradient(arm, config, sphere, normal)
+            parts.append(_Residuals(row, self.body_margin - arm_pair[row], gradient))
+            row = np.flatnonzero(ball_pair < self.body_margin)
+            normal = hull.normals[flight_face[row, point[row]]]
+            d_point = self._flight_point_gradient(state, row, self._body_fractions[point[row]])
+            gradient = np.einsum("ri,rij->rj", normal, d_point)
+            parts.append(_Residuals(row, self.body_margin - ball_pair[row], gradient))
+        return clearance, _Residuals.join(parts) if parts else _Residuals.none()
 
     def _clearance(
         self, policies: np.ndarray, state: _State, boxes: _Boxes | None, gradients: bool
-    ) -> tuple[np.ndarray, np.ndarray, _Residuals]:
-        """Clearance (n,) m and range slack (n,) rad, and the shortfalls when `gradients`."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, _Residuals]:
+        """Clearance from the known boxes (n,) m, from the robot's own hulls (n,) m, the range
+        slack (n,) rad, and the shortfalls when `gradients`."""
         slack, residuals = self._range(policies, gradients)
+        if boxes is None and not self._body:
+            clear = np.full(len(policies), np.inf)
+            return clear, clear, slack, residuals
+        arm = self._arm_places(policies)
+        if self._body:
+            body, body_short = self._body_clearance(arm, state, gradients)
+        else:
+            body, body_short = np.full(len(policies), np.inf), _Residuals.none()
         if boxes is None:
-            return np.full(len(policies), np.inf), slack, residuals
+            clear = np.full(len(policies), np.inf)
+            return clear, body, slack, _Residuals.join([residuals, body_short])
         ball, ball_short = self._ball_clearance(state, boxes, gradients)
-        arm, arm_short = self._arm_clearance(policies, boxes, gradients)
-        return np.minimum(ball, arm), slack, _Residuals.join([residuals, ball_short, arm_short])
+        arm_boxes, arm_short = self._arm_clearance(arm, boxes, gradients)
+        return (
+            np.minimum(ball, arm_boxes),
+            body,
+            slack,
+            _Residuals.join([residuals, body_short, ball_short, arm_short]),
+        )
+
+    def _short(self, clearance: np.ndarray, body: np.ndarray, slack: np.ndarray) -> np.ndarray:
+        """(n,) whether a candidate falls short of a margin the null-space steps aim for."""
+        return (clearance < self.margin) | (body < self.body_margin) | (slack < self.range_margin)
 
     def clearance(
         self, policies: np.ndarray, obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle]
@@ -755,6 +1001,20 @@ class CandidateRefiner:
             return np.full(len(policies), np.inf)
         state = self._evaluate(policies)
         return self._clearance(policies, state, self._boxes(tuple(obstacles)), False)[0]
+
+    def body_clearance(self, policies: np.ndarray) -> np.ndarray:
+        """The proxy clearance of policies from the robot's own torso and pedestal (see
+        `Refinement.body_clearance`).
+
+        Args:
+            policies: (N, 15) or (15,) policies.
+
+        Returns:
+            (N,) m; +inf when the refiner does not `avoid_body`.
+        """
+        policies = np.atleast_2d(np.asarray(policies, float))
+        state = self._evaluate(policies)
+        return self._body_clearance(self._arm_places(policies), state, False)[0]
 
     # -- the whole ---------------------------------------------------------------------------
 
@@ -791,10 +1051,10 @@ class CandidateRefiner:
         clipped = np.clip(start, self.lower, self.upper)
         refined, state, initial = self._land(clipped, target, self.iterations)
         start_error = np.linalg.norm(initial.landing - target, axis=1)
-        clearance, slack, residuals = self._clearance(
+        clearance, body, slack, residuals = self._clearance(
             refined, state, boxes, self.clearance_iterations > 0
         )
-        short = (clearance < self.margin) | (slack < self.range_margin)
+        short = self._short(clearance, body, slack)
         rows, sub = np.arange(len(start)), state
         moved = np.flatnonzero(short) if self.clearance_iterations else rows[:0]
         for iteration in range(self.clearance_iterations):
@@ -805,39 +1065,46 @@ class CandidateRefiner:
             if iteration + 1 == self.clearance_iterations:
                 break  # the moved rows are checked again after the landing correction
             sub = self._evaluate(refined[rows])
-            clear, room, residuals = self._clearance(refined[rows], sub, boxes, True)
-            clearance[rows], slack[rows] = clear, room
-            short = (clear < self.margin) | (room < self.range_margin)
+            clear, own, room, residuals = self._clearance(refined[rows], sub, boxes, True)
+            clearance[rows], body[rows], slack[rows] = clear, own, room
+            short = self._short(clear, own, room)
         if len(moved):
             # What the constrained steps left off the target goes back on.
             again, sub, _ = self._land(refined[moved], target, self.iterations)
             refined[moved] = again
             state.put(moved, sub)
-            clearance[moved], slack[moved], _ = self._clearance(again, sub, boxes, False)
+            clearance[moved], body[moved], slack[moved], _ = self._clearance(
+                again, sub, boxes, False
+            )
         error = np.linalg.norm(state.landing - target, axis=1)
         bad = ~np.isfinite(refined).all(axis=1) | ~(
             error <= np.maximum(start_error, self.tolerance)
         )
-        check = np.flatnonzero(bad | (slack < 0) | (clearance < 0))
+        check = np.flatnonzero(bad | (slack < 0) | (clearance < 0) | (body < 0))
         if len(check):
             before = initial.take(check)
-            clear, room, _ = self._clearance(clipped[check], before, boxes, False)
+            clear, own, room, _ = self._clearance(clipped[check], before, boxes, False)
             # Back to the start where refining lost what the start had: finite, on the target
             # as near, in range or clear by the proxies.
             revert = (
                 bad[check]
                 | ((slack[check] < 0) & (room >= 0))
                 | ((clearance[check] < 0) & (clear >= 0))
+                | ((body[check] < 0) & (own >= 0))
             )
             rows = check[revert]
             refined[rows] = clipped[rows]
             state.put(rows, before.take(revert))
-            error[rows], clearance[rows], slack[rows] = (
-                start_error[rows],
-                clear[revert],
-                room[revert],
-            )
+            error[rows] = start_error[rows]
+            clearance[rows], body[rows], slack[rows] = clear[revert], own[revert], room[revert]
         change = np.sqrt(np.mean(((refined - start) / self.width) ** 2, axis=1))
         return Refinement(
-            refined, state.landing.copy(), error, start_error, clearance, slack >= 0, change
+            refined,
+            state.landing.copy(),
+            error,
+            start_error,
+            clearance,
+            body,
+            slack >= 0,
+            change,
         )

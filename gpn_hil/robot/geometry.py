@@ -148,6 +148,36 @@ def _padded_hull(points: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndar
     return vertices, np.vectorize(remap.get)(padded.simplices)
 
 
+def supporting_planes(points: np.ndarray, merge_degrees: float) -> tuple[np.ndarray, np.ndarray]:
+    """Few planes whose intersection contains the convex hull of `points`.
+
+    The hull's faces are taken from the largest down; a face whose normal lies within
+    `merge_degrees` of one already kept adds nothing. Each kept normal n gets the hull's support
+    max_v n·v as its offset, so every plane touches the hull and the polytope they bound contains
+    it: the largest of a point's distances beyond the planes is a lower bound of its distance
+    from the hull (exact where the nearest feature is a kept face).
+
+    Args:
+        points: (V, 3) points, m. merge_degrees: the angle, ≥ 0 (0 keeps every distinct face).
+
+    Returns:
+        normals (K, 3), unit, and offsets (K,), m: x is inside where normals @ x ≤ offsets.
+    """
+    hull = ConvexHull(points)
+    normals = hull.equations[:, :3]
+    corner = points[hull.simplices]  # (F, 3, 3)
+    area = np.linalg.norm(
+        np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0]), axis=1
+    )
+    within = np.cos(np.radians(merge_degrees))
+    kept: list[np.ndarray] = []
+    for face in np.argsort(-area):
+        if not kept or max(normal @ normals[face] for normal in kept) < within:
+            kept.append(normals[face])
+    planes = np.array(kept)
+    return planes, (points @ planes.T).max(axis=0)
+
+
 class LinkKinematics:
     """World poses of every link of the frozen robot, batched over right-arm configurations.
 

@@ -317,6 +317,20 @@ def test_the_client_notices_a_planner_that_went_away() -> None:
     assert result.status == RequestStatus.ERROR and "went away" in result.reason, result
 
 
+def test_a_second_planner_refuses_to_start(stack) -> None:
+    import subprocess
+    import sys
+
+    _, operator, endpoint = stack
+    command = [sys.executable, "-m", "gpn_hil.hil.planner_daemon", "--connect", endpoint]
+    second = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert second.returncode == 2, second
+    assert "another planner serves this stack" in second.stderr, second
+    # The stack's own planner still answers, alone.
+    result, attempts = operator.throw((1.5, 0.0), 0.1, 3, seed=6, timeout_s=120)
+    assert result.status == RequestStatus.HIT and len(attempts) >= 1, result
+
+
 def test_estop_command_engages_and_a_release_clears_it(stack) -> None:
     import subprocess
     import sys

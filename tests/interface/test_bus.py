@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import socket
 import threading
 import time
 
@@ -11,6 +13,7 @@ import zenoh
 from gpn_hil.hil.stack import free_port, wait_for, wait_until_matched
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import (
+    DAEMON_LEASE_S,
     LOCAL_ROUTER,
     NoStackError,
     declare_exact_subscriber,
@@ -112,3 +115,93 @@ def test_a_client_without_endpoints_connects_to_the_local_router():
 )
 def test_stamps_are_bounded_on_both_sides(sent, problem):
     assert messages.stamp_problem(sent, now=1000.0, max_age_s=1.0) == problem
+
+
+class SilentLink:
+    """A TCP proxy to `port` that, once `cut()`, keeps every connection open but forwards
+    nothing more: a cable pulled between routers, not a process that closes its socket."""
+
+    def __init__(self, port: int) -> None:
+        self.port, self.cut_event = port, threading.Event()
+        self.connections: list[socket.socket] = []
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.endpoint = f"tcp/127.0.0.1:{self.server.getsockname()[1]}"
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def cut(self) -> None:
+        self.cut_event.set()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                downstream, _ = self.server.accept()
+            except OSError:
+                return
+            upstream = socket.create_connection(("127.0.0.1", self.port))
+            self.connections += [downstream, upstream]
+            for source, sink in ((downstream, upstream), (upstream, downstream)):
+                threading.Thread(target=self._pump, args=(source, sink), daemon=True).start()
+
+    def _pump(self, source: socket.socket, sink: socket.socket) -> None:
+        with contextlib.suppress(OSError):
+            while data := source.recv(65536):
+                if not self.cut_event.is_set():
+                    sink.sendall(data)
+
+    def close(self) -> None:
+        """Close the connections too: a session behind a cut link then closes at once (else
+        its close times out after 10 s with a ZError)."""
+        self.server.close()
+        for connection in self.connections:
+            with contextlib.suppress(OSError):
+                connection.shutdown(socket.SHUT_RDWR)
+            connection.close()
+
+
+def test_a_daemon_behind_a_cut_link_is_gone_within_its_lease():
+    """Two daemons' tokens behind links cut at the same moment: the one that announces
+    `DAEMON_LEASE_S` disappears for a client in under half the time zenoh's default lease
+    (10 s) keeps the other (measured: 1.5 s against 9.0 s)."""
+    port = free_port()
+    gone: dict[str, float] = {}
+    short_key, default_key = messages.PLANNER_ALIVE_KEY, "test/default-lease"
+
+    def note(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            gone.setdefault(str(sample.key_expr), time.monotonic())
+
+    short_link, default_link = SilentLink(port), SilentLink(port)
+    with (
+        open_session(listen=[f"tcp/127.0.0.1:{port}"]),
+        open_session(connect=[short_link.endpoint], lease_s=DAEMON_LEASE_S) as daemon,
+        open_session(connect=[default_link.endpoint]) as other,
+        open_session(connect=[f"tcp/127.0.0.1:{port}"]) as client,
+    ):
+        tokens = [
+            daemon.liveliness().declare_token(short_key),
+            other.liveliness().declare_token(default_key),
+        ]
+        watcher = client.liveliness().declare_subscriber("**", note)
+        for key in (short_key, default_key):
+            assert wait_for(lambda key=key: _alive(client, key), 30), key
+        cut = time.monotonic()
+        short_link.cut()
+        default_link.cut()
+        assert wait_for(lambda: len(gone) == 2, 60), gone
+        assert gone[short_key] - cut < 0.5 * (gone[default_key] - cut), gone
+        watcher.undeclare()
+        short_link.close()
+        default_link.close()
+        for token in tokens:
+            with contextlib.suppress(zenoh.ZError):  # its session's link is gone
+                token.undeclare()
+
+
+def _alive(session: zenoh.Session, key: str) -> bool:
+    """Whether a liveliness query on `key` finds a token."""
+    return any(reply.ok is not None for reply in session.liveliness().get(key, timeout=1.0))
+
+
+def test_a_lease_must_be_positive():
+    with pytest.raises(ValueError, match="lease_s"):
+        open_session(lease_s=0.0)

@@ -1,6 +1,6 @@
 """`CandidateRefiner` on candidates from the shipped repertoire: onto a target, inside the policy
-box and the joint range, close to where they started, and over a wall across their flight (as
-ruckig and python-fcl see it)."""
+box and the joint range, close to where they started, over a wall across their flight and off
+the robot's own torso (as ruckig and python-fcl see it)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import pytest
 import torch
 
 from gpn_hil import shipped
+from gpn_hil.experiments.context import target_grid
+from gpn_hil.learning.generative import load_sampler
 from gpn_hil.motion.collision import CollisionChecker
 from gpn_hil.motion.obstacles import BoxObstacle
 from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
@@ -121,9 +123,13 @@ def test_refined_candidates_are_executable(refiner, repertoire, model) -> None:
 
 def test_a_candidate_on_the_target_is_left_alone(refiner, repertoire, forward) -> None:
     policies, _ = repertoire
-    # Repertoire policies well inside the box, so that the box margin does not clip them.
+    # Repertoire policies well inside the box, so that the box margin does not clip them, and
+    # clear of the robot's own body by the refiner's margin, so that nothing needs pushing.
     inside = np.flatnonzero(((policies > refiner.lower) & (policies < refiner.upper)).all(axis=1))
-    for policy in policies[inside[:3]]:
+    inside = inside[:20]
+    clear = inside[refiner.body_clearance(policies[inside]) >= refiner.body_margin]
+    assert len(clear) >= 3
+    for policy in policies[clear[:3]]:
         landing = forward.predict(policy).landing[0]
         refined = refiner.refine(policy[None], landing)
         np.testing.assert_array_equal(refined.policies[0], policy)
@@ -164,6 +170,57 @@ def test_refinement_takes_the_flight_over_a_known_wall(
     # Knowing nothing of the wall, the refinement only lands the candidates.
     blind = refiner.refine(start, np.array(target))
     assert checked(model, blind.policies, (wall,)).sum() < passed.sum()
+
+
+def first_collisions(model, policies: np.ndarray) -> list[str]:
+    """Per policy: 'refused', 'free' or the other side of its first fcl collision."""
+    throws = ThrowRetimer(model).retime_many(policies)
+    executable = [i for i, t in enumerate(throws) if isinstance(t, RetimedThrow)]
+    reports = CollisionChecker(model).check_many([throws[i] for i in executable])
+    verdict = ["refused"] * len(policies)
+    for i, report in zip(executable, reports, strict=True):
+        verdict[i] = "free" if report.collision_free else report.events[0].second
+    return verdict
+
+
+@pytest.fixture(scope="module")
+def projected_gpn_samples(repertoire) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 4, 15) samples of the GPN trained through the landing projection, whose raw throws
+    often swing the upper elbow into the torso, and their (T, 2) grid targets."""
+    targets = target_grid(repertoire[1], 5)
+    return load_sampler(shipped.GPN_PROJECTION).sample(targets, 4, seed=0).policies, targets
+
+
+def test_the_body_proxy_sees_what_fcl_finds_on_the_torso(
+    refiner, model, projected_gpn_samples
+) -> None:
+    samples = projected_gpn_samples[0].reshape(-1, 15)
+    verdict = np.array(first_collisions(model, samples))
+    body = refiner.body_clearance(samples)
+    torso = verdict == "robot/torso"
+    assert torso.sum() >= 5
+    assert (body[torso] < 0).mean() >= 0.75
+    assert (body[verdict == "free"] >= 0).mean() >= 0.85
+
+
+def test_refinement_keeps_the_arm_off_its_torso(refiner, model, projected_gpn_samples) -> None:
+    samples, targets = projected_gpn_samples
+    refined = [refiner.refine(p, t) for p, t in zip(samples, targets, strict=True)]
+    before = first_collisions(model, samples.reshape(-1, 15))
+    after = first_collisions(model, np.concatenate([r.policies for r in refined]))
+    assert before.count("robot/torso") >= 5
+    assert after.count("robot/torso") <= before.count("robot/torso") / 2
+    assert after.count("free") > before.count("free")
+    body = np.concatenate([r.body_clearance for r in refined])
+    assert (body >= 0).mean() >= 0.9
+
+
+def test_the_body_can_be_left_to_fcl(model, projected_gpn_samples) -> None:
+    samples, targets = projected_gpn_samples
+    blind = CandidateRefiner(model, avoid_body=False)
+    refined = blind.refine(samples[0], targets[0])
+    assert np.isinf(refined.body_clearance).all()
+    assert np.isinf(blind.body_clearance(samples[0])).all()
 
 
 def test_refine_checks_shapes(refiner) -> None:
