@@ -3,7 +3,8 @@
 For Experiment 1's 5×5 grid (`gpn_hil.experiments.context.target_grid`), 10 samples per
 target from each checkpoint (as sampled: a model trained through the landing projection uses
 it; `--project` forces it on for every model), and optionally refined onto the target
-(`--refine`, `CandidateRefiner`, as the planner does). Per model, the share of samples that
+(`--refine`, `CandidateRefiner` with its defaults, as the experiments' GPN+R; the live planner
+leaves the robot's own body to python-fcl). Per model, the share of samples that
 
 - ruckig retimes (inside position, velocity, acceleration and jerk limits), and why the rest
   are refused (the joint that leaves the range, approach or follow-through);

@@ -2,7 +2,9 @@
 
 Target: sampling 64 candidates and refining them onto the target ≤ 10 ms median on the
 development machine (2 shared cores), refinement alone well under that, and a landing error
-after refinement ≤ 1 cm for candidates that start within 0.5 m.
+after refinement ≤ 1 cm for candidates that start within 0.5 m. The refiner is the live
+planner's (the robot's own body left to python-fcl); `--with-body` times the experiments' GPN+R
+refiner, which also steers off the torso and the pedestal.
 
 For ≥ 50 targets drawn from the shipped repertoire's landings, and each shipped model (flow, with
 and without the landing projection, the paper-schedule GPN and the GPN trained through the
@@ -21,6 +23,7 @@ default): with torch's default of every core, a
 processes kept the two cores busy.
 
     python benchmarks/refine_speed.py [--targets 60] [--plans 20] [--threads 1] [--seed 0]
+        [--with-body]
 """
 
 from __future__ import annotations
@@ -204,12 +207,18 @@ def main() -> None:
     parser.add_argument("--plans", type=int, default=20, help="targets given a plan call")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads, 0: default")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--with-body",
+        action="store_true",
+        help="refine off the robot's own torso and pedestal too (the experiments' GPN+R; the "
+        "live planner, whose cost the targets are about, leaves the body to python-fcl)",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     model = BaxterModel()
     forward = ForwardModel(model)
-    refiner = CandidateRefiner(model)
+    refiner = CandidateRefiner(model, avoid_body=args.with_body)
     with np.load(shipped.REPERTOIRE) as data:
         landing = data["landing"][np.isfinite(data["landing"]).all(axis=1)]
     rng = np.random.default_rng(args.seed)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from gpn_hil import shipped
+from gpn_hil.experiments import refined_sampler
 from gpn_hil.experiments.execution import Executor, Outcomes, PlanChecks
 from gpn_hil.experiments.protocols import planner_choice
 from gpn_hil.experiments.refined_sampler import RefinedSampler
@@ -28,12 +29,13 @@ from gpn_hil.learning.episodes import save_npz
 from gpn_hil.learning.generative import load_sampler
 from gpn_hil.learning.generative.base import LandingArea, PolicySampler
 from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_cells, robot_keep_out
-from gpn_hil.planning import refine
+from gpn_hil.planning import planner, refine
 from gpn_hil.robot import geometry
 from gpn_hil.robot.baxter import BaxterModel
 
 # Methods sampled from a distribution, in the order they are reported. "GPN+R" is the GPN's
-# samples refined onto the target (and clear of known obstacles) as the live planner does;
+# samples refined onto the target, clear of known obstacles and of the robot's own body
+# (`CandidateRefiner`'s defaults; the live planner leaves the body to python-fcl);
 # "flow+P" the flow model's samples through the landing projection (guidance while sampling).
 POOL_METHODS = ("QD", "GPN", "GPN+R", "flow", "flow+P")
 REFINED, PROJECTED_FLOW = "GPN+R", "flow+P"
@@ -131,10 +133,15 @@ class Context:
                 ("flow", self.flow),
             )
         }
-        # What a refined method's results depend on beyond the inputs: the refiner's code (and
-        # the geometry its proxies are built from), so that a changed refiner is recomputed.
+        # What a refined method's results depend on beyond the inputs: the code of the refiner,
+        # of the geometry module its body proxies are built with, of the sampler that refines
+        # the GPN's draws and of the planner that refines for the live retry loop, so that a
+        # change to any of them is recomputed (the robot's URDF is the emulator's too).
         self.refiner_digest = hashlib.sha256(
-            b"".join(Path(str(module.__file__)).read_bytes() for module in (refine, geometry))
+            b"".join(
+                Path(str(module.__file__)).read_bytes()
+                for module in (refine, geometry, refined_sampler, planner)
+            )
         ).hexdigest()[:16]
         self.occlusion_area = self._occlusion_area()
         self.cells = occlusion_cells(self.occlusion(0.0))

@@ -184,10 +184,13 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
         )
     refined = raw[REFINED]
     tight = _tau_index(ctx, 0.1)
-    # The refined raw throws python-fcl finds free, and the targets where none is.
+    # Of the refined raw throws ruckig retimes, those python-fcl finds free; and the targets
+    # where no raw throw is both.
     pool = ctx.pool(REFINED)
-    free = pool.checks.free.reshape(pool.shape)[:, : s.throws]
-    refined_free, stuck = float(free.mean()), ctx.targets[~free.any(axis=1)]
+    executable = pool.checks.executable.reshape(pool.shape)[:, : s.throws]
+    free = pool.checks.free.reshape(pool.shape)[:, : s.throws] & executable
+    refined_free = float(free.sum() / max(executable.sum(), 1))
+    stuck = ctx.targets[~free.any(axis=1)]
     rows.append(
         Claim(
             f"(this stack's target) GPN + refinement: SuccessesProportion(k = {s.ks[k_low]}, "
@@ -203,9 +206,9 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
                 and (refined[:, :, ti].mean(axis=0) >= qd.mean(axis=0)).all()
             ),
             f"refined throws land on the target when they fly, but {1 - refined_free:.0%} of "
-            f"them collide with the robot itself (raw: no fcl filter), and all of them do at "
-            f"{_points(stuck)}; so with no obstacles only {open_hits[REFINED]:.0%} of targets "
-            f"get one within {tau:g} m; the "
+            f"the retimable ones collide with the robot itself or the floor (raw: no fcl "
+            f"filter), and none is retimable and free at {_points(stuck)}; so with no "
+            f"obstacles only {open_hits[REFINED]:.0%} of targets get one within {tau:g} m; the "
             f"landing projection on flow's samples (flow+P), closer to the data, has "
             f"{raw[PROJECTED_FLOW][:, k_low, tight].mean():.2f} at k = {s.ks[k_low]}, "
             f"τ = {s.taus[tight]:g}",

@@ -376,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def another_planner(session: zenoh.Session) -> bool:
+def another_planner_is_live(session: zenoh.Session) -> bool:
     """Whether another planner's liveliness token (`messages.PLANNER_ALIVE_KEY`) is live where
     `session` is connected: a liveliness query, answered from what the router knows. Two
     planners starting at the same instant can both miss each other."""
@@ -401,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = stop_on_signals()
     with open_session(args.connect, args.listen, lease_s=DAEMON_LEASE_S) as session:
-        if another_planner(session):
+        if another_planner_is_live(session):
             print(
                 f"error: another planner serves this stack (its {messages.PLANNER_ALIVE_KEY} "
                 "token is live): two would both answer every request; stop it first",

@@ -206,11 +206,7 @@ class CandidatePlanner:
                 error = np.where(np.isfinite(refinement.error), refinement.error, np.inf)
                 # Within the refiner's tolerance every candidate is on the target: try first
                 # those the proxies find clear and in range, and of them the least changed.
-                doubtful = (
-                    (refinement.clearance < 0)
-                    | (refinement.body_clearance < 0)
-                    | ~refinement.in_range
-                )
+                doubtful = (refinement.clearance < 0) | ~refinement.in_range
                 ranking = np.lexsort(
                     (refinement.change, doubtful, np.maximum(error, self.refiner.tolerance))
                 )

@@ -360,7 +360,8 @@ def _arm_spheres(
 
 
 class CandidateRefiner:
-    """Moves sampled policies onto a target, into range and away from known boxes.
+    """Moves sampled policies onto a target, into range, away from known boxes and (by default)
+    off the robot's own torso and pedestal.
 
     Args:
         model: the Baxter model (kinematics, limits, start pose, ball, gravity).
@@ -456,8 +457,8 @@ class CandidateRefiner:
         self._blend, self._lead = 3 * s**2 - 2 * s**3, s**3 - s**2
         self._links = robot_geometry(model).kinematics
         self._link_axes = self._links.joint_axes  # (7, 3), each in its joint's frame
-        self._sphere_driver, self._sphere_center, self._sphere_radius, links = _arm_spheres(model)
-        self._body = _robot_body(model, links) if avoid_body else ()
+        self._sphere_driver, self._sphere_center, self._sphere_radius, covered = _arm_spheres(model)
+        self._body = _robot_body(model, covered) if avoid_body else ()
         # Per joint, a sphere bounding the spheres it moves (in its frame): a cheap first look.
         members = [self._sphere_driver == joint for joint in range(7)]
         group_center = np.array([self._sphere_center[m].mean(axis=0) for m in members])
@@ -904,7 +905,8 @@ class CandidateRefiner:
         Returns:
             (n,) the smallest clearance per candidate, m, and, when `gradients`, the shortfalls
             below `body_margin`: per (candidate, hull) one for the arm and one for the ball.
-            Spheres farther than `body_margin` from a hull's box are measured by that box.
+            A sphere whose joint's bounding sphere (`_group_radius`) is farther than
+            `body_margin` from a hull's box is given that distance, a lower bound of its own.
         """
         n, places = len(arm.rate), arm.places
         clearance = np.full(n, np.inf)
@@ -914,6 +916,7 @@ class CandidateRefiner:
         group_centers = np.einsum(
             "mgij,gj->mgi", arm.frames[:, :, :3], self._group_homogeneous
         )  # (M, 7, 3): the bounding sphere of each joint's spheres
+        spheres = len(self._sphere_radius)
         parts = []
         for hull in self._body:
             # Arm: (M, S) distance of each sphere it may not touch, at each place; a sphere
@@ -922,13 +925,12 @@ class CandidateRefiner:
             by_group = hull.box_distance(group_centers, self._group_radius)  # (M, 7)
             distance = np.where(hull.arm, by_group[:, self._sphere_driver], np.inf)
             face = np.full(distance.shape, -1)
-            place, sphere = np.nonzero(
+            config, sphere = np.nonzero(
                 (by_group < self.body_margin)[:, self._sphere_driver] & hull.arm
             )
-            distance[place, sphere], face[place, sphere] = hull.plane_distance(
-                arm.centers[place, sphere], self._sphere_radius[sphere]
+            distance[config, sphere], face[config, sphere] = hull.plane_distance(
+                arm.centers[config, sphere], self._sphere_radius[sphere]
             )
-            spheres = len(self._sphere_radius)
             distance = distance.reshape(n, -1)  # (n, P·S)
             worst = distance.argmin(axis=1)
             arm_pair = distance[np.arange(n), worst]
@@ -1013,6 +1015,8 @@ class CandidateRefiner:
             (N,) m; +inf when the refiner does not `avoid_body`.
         """
         policies = np.atleast_2d(np.asarray(policies, float))
+        if not self._body:
+            return np.full(len(policies), np.inf)
         state = self._evaluate(policies)
         return self._body_clearance(self._arm_places(policies), state, False)[0]
 
@@ -1034,8 +1038,8 @@ class CandidateRefiner:
         Returns:
             `Refinement`, row for row. A candidate comes back as it came, clipped into the box,
             where its refinement would be non-finite, land farther from the target than it
-            started (beyond `tolerance`), or leave the joint range or touch a box by the
-            proxies where the start did not.
+            started (beyond `tolerance`), or leave the joint range, touch a box or touch the
+            robot's own body by the proxies where the start did not.
 
         Raises:
             ValueError: policies not of shape (N, 15) or target not of shape (2,).

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from gpn_hil.hil.planner_daemon import another_planner
+from gpn_hil.hil.planner_daemon import another_planner_is_live
 from gpn_hil.hil.stack import free_port, running, wait_for, wait_until_matched
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
@@ -258,11 +258,11 @@ def test_only_the_planner_may_look_for_a_planner(
         # A second planner's session: the same user, as a planner started twice would be.
         second = open_session([router], user="planner", password=USERS["planner"])
         try:
-            assert wait_for(lambda: another_planner(second), TIMEOUT_S)
+            assert wait_for(lambda: another_planner_is_live(second), TIMEOUT_S)
         finally:
             second.close()
         for user in _others("planner"):
-            assert not another_planner(sessions[user]), user
+            assert not another_planner_is_live(sessions[user]), user
     finally:
         token.undeclare()
 

@@ -151,6 +151,8 @@ class SilentLink:
     def close(self) -> None:
         """Close the connections too: a session behind a cut link then closes at once (else
         its close times out after 10 s with a ZError)."""
+        with contextlib.suppress(OSError):
+            self.server.shutdown(socket.SHUT_RDWR)  # wakes the accept() that waits
         self.server.close()
         for connection in self.connections:
             with contextlib.suppress(OSError):
@@ -182,19 +184,22 @@ def test_a_daemon_behind_a_cut_link_is_gone_within_its_lease():
             other.liveliness().declare_token(default_key),
         ]
         watcher = client.liveliness().declare_subscriber("**", note)
-        for key in (short_key, default_key):
-            assert wait_for(lambda key=key: _alive(client, key), 30), key
-        cut = time.monotonic()
-        short_link.cut()
-        default_link.cut()
-        assert wait_for(lambda: len(gone) == 2, 60), gone
-        assert gone[short_key] - cut < 0.5 * (gone[default_key] - cut), gone
-        watcher.undeclare()
-        short_link.close()
-        default_link.close()
-        for token in tokens:
-            with contextlib.suppress(zenoh.ZError):  # its session's link is gone
-                token.undeclare()
+        try:
+            for key in (short_key, default_key):
+                assert wait_for(lambda key=key: _alive(client, key), 30), key
+            cut = time.monotonic()
+            short_link.cut()
+            default_link.cut()
+            assert wait_for(lambda: len(gone) == 2, 60), gone
+            assert gone[short_key] - cut < 0.5 * (gone[default_key] - cut), gone
+        finally:
+            # Sessions behind a cut link close at once only when their sockets are closed.
+            watcher.undeclare()
+            short_link.close()
+            default_link.close()
+            for token in tokens:
+                with contextlib.suppress(zenoh.ZError):  # its session's link is gone
+                    token.undeclare()
 
 
 def _alive(session: zenoh.Session, key: str) -> bool:

@@ -35,10 +35,15 @@ def test_planes_contain_the_hull_and_bound_its_distance(model, link, degrees) ->
     bound = (points @ normals.T - offsets).max(axis=1)
     outside = bound > 0.002
     assert outside.sum() > 100
+    gaps = []
     for point, planes in zip(points[outside], bound[outside], strict=True):
         probe = fcl.CollisionObject(fcl.Sphere(0.001), fcl.Transform(point))
         true = fcl.distance(hull, probe, fcl.DistanceRequest(), fcl.DistanceResult()) + 0.001
         assert planes <= true + 1e-6
+        gaps.append(true - planes)
+    # And not much below it: measured, a median gap of 0.01 cm with every face and 0.4-0.5 cm
+    # merged at 25 degrees.
+    assert np.median(gaps) <= 0.015, np.median(gaps)
 
 
 def test_merging_keeps_few_planes_on_the_torso(model) -> None:
