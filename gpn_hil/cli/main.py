@@ -311,6 +311,9 @@ def _throw(args: argparse.Namespace) -> int:
         kept = " (kept for later requests)" if evidence.kept else ""
         print(f"obstacle evidence{kept}:")
         print("\n".join(evidence.summary()))
+    if not attempts:  # refused, or nothing was planned: no picture to draw (or overwrite)
+        print(f"{result.status.upper()}: {result.reason}; nothing thrown, no PNG written")
+        return EXIT_CANCELLED if result.status == RequestStatus.CANCELLED else 1
     path = plot_attempts(
         np.asarray(args.target),
         args.tol,
@@ -906,7 +909,11 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument(
         "--quick", action="store_true", help="a reduced run (2x2 grid, 4 throws, 20 maps)"
     )
-    experiment.add_argument("--out", default="report", help="report folder (default: report)")
+    experiment.add_argument(
+        "--out",
+        default="out/report",
+        help="report folder (default: out/report; `--out report` rewrites the committed report)",
+    )
     experiment.add_argument("--grid", type=int, help="targets per side of the grid (paper: 5)")
     experiment.add_argument("--throws", type=int, help="throws per target (paper: 10)")
     experiment.add_argument("--pool", type=int, help="candidates the planner protocol ranks (64)")

@@ -47,6 +47,13 @@ def test_the_planner_refines_unless_told_not_to() -> None:
     assert "--refine, --no-refine" in planner_parser().format_help()
 
 
+def test_experiments_leave_the_committed_report_alone_by_default() -> None:
+    from gpn_hil.cli import build_parser
+
+    assert build_parser().parse_args(["experiment", "1", "--quick"]).out == "out/report"
+    assert build_parser().parse_args(["experiment", "1", "--out", "report"]).out == "report"
+
+
 @pytest.mark.stack
 def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
     result = _run("demo", "--fast", "--out", str(tmp_path))

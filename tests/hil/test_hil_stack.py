@@ -182,6 +182,25 @@ def test_throw_command_prints_attempts_and_writes_a_png(stack, tmp_path) -> None
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_refused_throw_writes_no_png(stack, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    _, _, endpoint = stack
+    out = tmp_path / "throw.png"
+    out.write_bytes(b"an earlier throw's picture")
+    command = [sys.executable, "-m", "gpn_hil.cli", "throw", "--target", "10", "0"]
+    result = subprocess.run(
+        [*command, "--out", str(out), "--connect", endpoint],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert "outside the area" in result.stdout and "no PNG written" in result.stdout, result.stdout
+    assert out.read_bytes() == b"an earlier throw's picture"
+
+
 def test_up_brings_the_stack_up_and_shuts_it_down_on_ctrl_c() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with running("gpn_hil.cli", "up", "--endpoint", endpoint, "--fast", ready="stack up") as up:
@@ -267,8 +286,14 @@ def test_ctrl_c_on_throw_cancels_the_request(stack) -> None:
     # A tolerance no throw meets: without the cancel the planner would go on for 100 attempts.
     command = [sys.executable, "-m", "gpn_hil.cli", "throw", "--target", "1.5", "0.0"]
     command += ["--tol", "0.000001", "--max-attempts", "100", "--connect", endpoint]
+    # As from a terminal: a suite started in the background (a shell's `&`) runs with SIGINT
+    # ignored, which a child inherits, and Python then raises no KeyboardInterrupt at all.
     with subprocess.Popen(
-        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     ) as client:
         assert client.stdout is not None
         lines = []
@@ -278,7 +303,7 @@ def test_ctrl_c_on_throw_cancels_the_request(stack) -> None:
                 client.send_signal(signal.SIGINT)
                 break
         lines += client.stdout.readlines()
-        assert client.wait(timeout=120) == 130, lines
+        assert client.wait(timeout=120) == 130, "".join(lines[-6:])
     attempts = [line for line in lines if line.startswith("  attempt")]
     assert 1 <= len(attempts) <= 2 and any("CANCELLED" in line for line in lines), lines
     result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=4, timeout_s=120)
