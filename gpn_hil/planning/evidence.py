@@ -29,7 +29,7 @@ from __future__ import annotations
 import logging
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import fcl
 import numpy as np
@@ -103,15 +103,11 @@ def _outline(shape: CollisionShape) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Region:
-    """One inferred region: its box and what it was inferred from (`InferredRegion` fields)."""
+    """One inferred region: its box, and what it was inferred from as the wire reports it
+    (`record.name` is the box's; its `excluded` count stays 0 here: `Evidence.excluded` counts)."""
 
     box: BoxObstacle
-    source: AttemptOutcome
-    request_id: str
-    attempt: int
-    throw_id: int
-    point: tuple[float, float, float]
-    detail: str
+    record: InferredRegion
 
 
 class Evidence:
@@ -196,8 +192,8 @@ class Evidence:
         kind = "blocked" if outcome == AttemptOutcome.BALL_BLOCKED else "collision"
         name = f"{PREFIX}{kind}-{self._made}"
         box = BoxObstacle(name, box.center, box.half_extents, box.yaw)
-        region = Region(
-            box,
+        record = InferredRegion(
+            name,
             outcome,
             request_id,
             attempt,
@@ -205,6 +201,7 @@ class Evidence:
             (float(point[0]), float(point[1]), float(point[2])),
             reason[:MAX_TEXT],
         )
+        region = Region(box, record)
         self.regions.append(region)
         self.excluded[name] = 0
         self._boxes = None
@@ -469,17 +466,7 @@ class Evidence:
             attempt,
             ObstacleMap(self.obstacles, "regions inferred from failed attempts"),
             tuple(
-                InferredRegion(
-                    r.box.name,
-                    r.source,
-                    r.request_id,
-                    r.attempt,
-                    r.throw_id,
-                    r.point,
-                    r.detail,
-                    self.excluded.get(r.box.name, 0),
-                )
-                for r in self.regions
+                replace(r.record, excluded=self.excluded.get(r.box.name, 0)) for r in self.regions
             ),
             kept,
             tuple(self.notes),

@@ -7,8 +7,11 @@ from __future__ import annotations
 import contextlib
 import json
 import signal
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -164,38 +167,31 @@ def test_killing_the_driver_mid_throw_is_reported_and_a_restart_recovers() -> No
         operator.close()
 
 
-def test_throw_command_prints_attempts_and_writes_a_png(stack, tmp_path) -> None:
-    import subprocess
-    import sys
-
-    _, _, endpoint = stack
-    out = tmp_path / "throw.png"
-    command = [sys.executable, "-m", "gpn_hil.cli", "throw", "--target", "1.5", "0.0"]
-    result = subprocess.run(
+def throw_cli(endpoint: str, out: Path, *target: str) -> subprocess.CompletedProcess:
+    """`gpn-hil throw --target X Y --out OUT` against the stack at `endpoint`."""
+    command = [sys.executable, "-m", "gpn_hil.cli", "throw", "--target", *target]
+    return subprocess.run(
         [*command, "--out", str(out), "--connect", endpoint],
         capture_output=True,
         text=True,
         timeout=120,
     )
+
+
+def test_throw_command_prints_attempts_and_writes_a_png(stack, tmp_path) -> None:
+    _, _, endpoint = stack
+    out = tmp_path / "throw.png"
+    result = throw_cli(endpoint, out, "1.5", "0.0")
     assert result.returncode == 0, result.stdout + result.stderr
     assert "attempt  1:" in result.stdout and "HIT on attempt" in result.stdout
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_a_refused_throw_writes_no_png(stack, tmp_path) -> None:
-    import subprocess
-    import sys
-
     _, _, endpoint = stack
     out = tmp_path / "throw.png"
     out.write_bytes(b"an earlier throw's picture")
-    command = [sys.executable, "-m", "gpn_hil.cli", "throw", "--target", "10", "0"]
-    result = subprocess.run(
-        [*command, "--out", str(out), "--connect", endpoint],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    result = throw_cli(endpoint, out, "10", "0")
     assert result.returncode == 1, result.stdout + result.stderr
     assert "outside the area" in result.stdout and "no PNG written" in result.stdout, result.stdout
     assert out.read_bytes() == b"an earlier throw's picture"

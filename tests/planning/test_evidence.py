@@ -16,6 +16,7 @@ from gpn_hil.interface.requests import (
     AttemptOutcome,
     ClearEvidence,
     EvidenceReport,
+    InferredRegion,
     RequestError,
     ThrowRequest,
 )
@@ -142,8 +143,12 @@ def test_a_blocked_ball_gives_a_region_on_the_floor_around_the_stop(model, block
     assert (np.abs(local[:2]) <= np.asarray(box.half_extents[:2])).all()  # holds the stop
     # Across the flight: the ball radius and 2 σ (σ defaults to 1 cm) on either side.
     assert box.half_extents[1] == pytest.approx(model.ball_radius + 0.02)
-    assert region.point == pytest.approx((stop[0], stop[1], round(stop[2], 2)))
-    assert (region.attempt, region.throw_id, region.source) == (1, 7, "ball blocked")
+    assert region.record.point == pytest.approx((stop[0], stop[1], round(stop[2], 2)))
+    assert (region.record.attempt, region.record.throw_id, region.record.source) == (
+        1,
+        7,
+        "ball blocked",
+    )
 
 
 def test_the_tracker_uncertainty_and_height_size_the_region(model, blocked_throw) -> None:
@@ -154,7 +159,7 @@ def test_the_tracker_uncertainty_and_height_size_the_region(model, blocked_throw
     assert a is not None and b is not None
     assert a.box.half_extents[1] == pytest.approx(model.ball_radius + 0.002)
     assert b.box.half_extents[1] == pytest.approx(model.ball_radius + 0.1)
-    assert a.point[2] == 0.9 and b.point[2] == 0.6  # the tracker's height, not the reason's
+    assert a.record.point[2] == 0.9 and b.record.point[2] == 0.6  # the tracker's, not the reason's
 
 
 @pytest.mark.parametrize(
@@ -186,7 +191,7 @@ def test_without_a_height_the_region_takes_the_predicted_flight_s(model, blocked
     throw, stop = blocked_throw
     region = Evidence(model).learn(1, 1, "ball blocked", throw, stop[:2], "no height here")
     assert region is not None
-    assert region.point[2] == pytest.approx(stop[2], abs=0.02)
+    assert region.record.point[2] == pytest.approx(stop[2], abs=0.02)
 
 
 def test_a_robot_collision_gives_a_keep_out_box_around_the_link_then(model, blocked_throw) -> None:
@@ -205,7 +210,7 @@ def test_a_robot_collision_gives_a_keep_out_box_around_the_link_then(model, bloc
     finger = geometry.kinematics.link_pose("r_gripper_r_finger", frames)[0][:3, 3]
     low, high = region.box.aabb()
     assert (low <= finger).all() and (finger <= high).all()
-    assert region.point == pytest.approx(tuple(finger))
+    assert region.record.point == pytest.approx(tuple(finger))
     assert np.ptp([low, high], axis=0).max() < 0.5  # a finger's box, not the arm's
     # The same with the obstacle named first, as another backend may say it.
     swapped = f"obstacle/wall touched robot/r_gripper_r_finger at {when:.3f} s"
@@ -427,7 +432,12 @@ def test_no_candidate_clear_of_the_regions_says_so(model, planner, forward) -> N
     # A region over the floor all around the target (and clear of the arm's start pose).
     box = BoxObstacle(f"{PREFIX}everything", (1.4, -1.0, 0.4), (0.3, 1.5, 0.4))
     evidence.regions.append(
-        Region(box, AttemptOutcome.BALL_BLOCKED, "", 1, 1, (1.4, -1.0, 0.4), "made up")
+        Region(
+            box,
+            InferredRegion(
+                box.name, AttemptOutcome.BALL_BLOCKED, "", 1, 1, (1.4, -1.0, 0.4), "made up"
+            ),
+        )
     )
     evidence.excluded[box.name] = 0
     world = HiddenWall(forward)
