@@ -1,6 +1,6 @@
 """Emulator throughput: full throws (arm motion + flight) per second on one core, fast mode.
 
-Target (DESIGN.md §5): ≥ 5 throws/s per core. Reports clean throws (no robot contact, what a
+Target: ≥ 5 throws/s per core. Reports clean throws (no robot contact, what a
 planner sends) and unfiltered random valid policies (many hit the body, which costs contact
 solving), plus the bare physics step time for scale.
 

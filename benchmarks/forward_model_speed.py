@@ -1,6 +1,6 @@
 """Forward-model throughput: policies/s for FK + Jacobian + ballistic landing, batched (numpy).
 
-Target (DESIGN.md §5): ≥ 100,000 policies/s on the 2-core CI machine.
+Target: ≥ 100,000 policies/s on the 2-core CI machine.
 
     python benchmarks/forward_model_speed.py [--batch 100000] [--repeats 20]
 """

@@ -29,6 +29,8 @@ ALLOWED: dict[str, set[str]] = {
     "gpn_hil.planning": LOWER,
     "gpn_hil.drivers": LOWER,
     "gpn_hil.hil": LOWER | {"gpn_hil.learning", "gpn_hil.planning", "gpn_hil.drivers"},
+    # The console is an operator client: it uses the hil layer's Operator and ArmCommands.
+    "gpn_hil.console": LOWER | {"gpn_hil.hil"},
     "gpn_hil.experiments": LOWER
     | {"gpn_hil.learning", "gpn_hil.planning", "robot_emulator", "tracking"},
     "gpn_hil.cli": LOWER
@@ -37,6 +39,7 @@ ALLOWED: dict[str, set[str]] = {
         "gpn_hil.planning",
         "gpn_hil.drivers",
         "gpn_hil.hil",
+        "gpn_hil.console",
         "gpn_hil.experiments",
         "robot_emulator",
         "tracking",

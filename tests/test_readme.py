@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -26,15 +28,51 @@ def test_ci_runs_the_readme_test_command() -> None:
     assert tests in ci_lines
 
 
-def test_readme_python_examples_run(tmp_path, monkeypatch) -> None:
+# The documents whose code blocks are run: the README and everything in docs/.
+DOCUMENTS = ("README.md", *sorted(str(p.relative_to(ROOT)) for p in ROOT.glob("docs/*.md")))
+
+
+@pytest.mark.parametrize("document", DOCUMENTS)
+def test_python_examples_run(document: str, tmp_path, monkeypatch) -> None:
     import re
 
-    blocks = re.findall(r"```python\n(.*?)```", ROOT.joinpath("README.md").read_text(), re.S)
-    assert blocks
+    blocks = re.findall(r"```python\n(.*?)```", ROOT.joinpath(document).read_text(), re.S)
     monkeypatch.chdir(tmp_path)
     for block in blocks:
         namespace: dict = {}
-        exec(compile(block, "README.md", "exec"), namespace)
+        exec(compile(block, document, "exec"), namespace)
         for value in namespace.values():
             if hasattr(value, "close") and type(value).__name__ == "BaxterEmulator":
                 value.close()
+
+
+def test_the_documents_have_python_examples() -> None:
+    import re
+
+    found = [d for d in DOCUMENTS if re.search(r"```python\n", ROOT.joinpath(d).read_text())]
+    assert len(found) >= 2, found  # the models' sampler and the emulator's obstacle maps
+
+
+def test_the_readme_wall_is_a_world_map_the_driver_takes() -> None:
+    import json
+    import re
+
+    from gpn_hil.cli.demo import WALL
+    from gpn_hil.motion.obstacles import ObstacleMap, check_world_map
+
+    (block,) = re.findall(r"```json\n(.*?)```", ROOT.joinpath("README.md").read_text(), re.S)
+    world = check_world_map(ObstacleMap.from_dict(json.loads(block), "README"), "README")
+    assert world == ObstacleMap.load(ROOT / "examples" / "wall.json")  # the file it shows
+    assert world.obstacles == (WALL,)  # the demo's wall
+
+
+def test_no_document_points_outside_the_repository() -> None:
+    import re
+
+    for document in (*DOCUMENTS, "deploy/README.md"):
+        text = ROOT.joinpath(document).read_text()
+        assert "../shared" not in text and "DESIGN.md" not in text, document
+        folder = ROOT.joinpath(document).parent
+        for target in re.findall(r"\]\(([^)#\s]+)", text):
+            if not target.startswith(("http://", "https://")):
+                assert (folder / target).exists(), f"{document}: a link to {target} goes nowhere"

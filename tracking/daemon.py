@@ -233,10 +233,11 @@ class TrackerDaemon:
             self.handle_frame(frame)
 
     def on_obstacles(self, payload: bytes) -> None:
-        from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
+        from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError, check_world_map
 
         try:
             obstacles = ObstacleMap.decode(bytes(payload), messages.OBSTACLES_KEY)
+            check_world_map(obstacles, messages.OBSTACLES_KEY)
         except ObstacleMapError as exc:
             self._count("bad obstacle map", str(exc))
             return

@@ -77,7 +77,8 @@ def run_demo(out: Path, fast: bool = False, model: str | None = None, seed: int 
                     out / f"target{number}.png",
                     (WALL,),
                     title=f"target {number}: {name}",
-                    inferred=tuple(evidence.obstacles.obstacles) if evidence is not None else (),
+                    evidence=evidence,
+                    result=result,
                 )
                 outcomes.append((number, name, result, path))
             operator.close()

@@ -8,7 +8,6 @@ import logging
 import sys
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,15 +16,13 @@ import numpy as np
 from gpn_hil import shipped
 
 if TYPE_CHECKING:
-    import zenoh
-
+    from gpn_hil.hil.arm_commands import ArmCommandOutcome
+    from gpn_hil.motion.obstacles import ObstacleMap
     from robot_emulator.reality_gap import RealityGap
 
 logger = logging.getLogger(__name__)
 # Exit status of a command the operator cancelled with Ctrl-C (the shell's 128 + SIGINT).
 EXIT_CANCELLED = 130
-# Exit status when nothing answers on the endpoint (`gpn_hil.interface.bus.NoStackError`).
-EXIT_NO_STACK = 3
 
 
 def _throw_demo(args: argparse.Namespace) -> int:
@@ -320,7 +317,8 @@ def _throw(args: argparse.Namespace) -> int:
         attempts,
         Path(args.out),
         obstacles=tuple(known.obstacles) if known else (),
-        inferred=tuple(evidence.obstacles.obstacles) if evidence is not None else (),
+        evidence=evidence,
+        result=result,
     )
     if result.status == RequestStatus.HIT:
         print(f"HIT on attempt {result.hit_attempt} of {args.max_attempts}; wrote {path}")
@@ -330,45 +328,20 @@ def _throw(args: argparse.Namespace) -> int:
 
 
 def _estop(args: argparse.Namespace) -> int:
-    from gpn_hil.hil.stack import wait_for, wait_until_matched
-    from gpn_hil.interface import messages
-    from gpn_hil.interface.arm import DriverState
-    from gpn_hil.interface.bus import declare_publisher, open_client_session
+    from gpn_hil.hil.arm_commands import ArmCommands
+    from gpn_hil.interface.bus import open_client_session
 
-    if args.release:
-        key, message = messages.ESTOP_RELEASE_KEY, messages.message_type("std_msgs/msg/Empty")()
-        wanted = DriverState.IDLE
-    else:
-        key, message = messages.ESTOP_KEY, messages.message_type("std_msgs/msg/Bool")(data=True)
-        wanted = DriverState.ESTOP
-    latest: list = []
+    with open_client_session(args.connect, args.listen) as session, ArmCommands(session) as arm:
+        outcome = arm.release(args.timeout) if args.release else arm.estop(args.timeout)
+    return _report(outcome)
 
-    def keep(sample: zenoh.Sample) -> None:
-        try:
-            status = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus")
-        except messages.MessageError:
-            return
-        latest[:] = [status]
 
-    with open_client_session(args.connect, args.listen) as session:
-        subscriber = session.declare_subscriber(messages.DRIVER_STATUS_KEY, keep)
-        publisher = declare_publisher(session, key)
-        if not wait_until_matched(publisher, timeout=args.timeout):
-            # The router hides the driver's subscription from a user it may not put to.
-            print(
-                f"error: no arm driver subscribes to {key}, or this user may not put on it",
-                file=sys.stderr,
-            )
-            return 1
-        publisher.put(messages.encode(message))
-        confirmed = wait_for(lambda: bool(latest) and latest[0].state == wanted, args.timeout)
-        subscriber.undeclare()
-        publisher.undeclare()
-    if confirmed:
-        print("e-stop released: the driver is idle" if args.release else "e-stop engaged")
+def _report(outcome: ArmCommandOutcome) -> int:
+    """Print an `ArmCommandOutcome` (an error on stderr); the exit status: 0 when confirmed."""
+    if outcome.confirmed:
+        print(outcome.message)
         return 0
-    state = f"{latest[0].state} ({latest[0].reason})" if latest else "no status"
-    print(f"error: sent on {key}, but the driver reports {state}", file=sys.stderr)
+    print(f"error: {outcome.message}", file=sys.stderr)
     return 1
 
 
@@ -386,6 +359,12 @@ def _up(args: argparse.Namespace) -> int:
         if isinstance(gap, str):
             print(f"error: {gap}", file=sys.stderr)
             return 2
+        world = _world(args)
+        if isinstance(world, str):
+            print(f"error: {world}", file=sys.stderr)
+            return 2
+        # One folder per bring-up, so a later run never overwrites the logs of an earlier one.
+        logs = Path(args.log_dir) / time.strftime("%Y%m%d-%H%M%S")
         with local_stack(
             args.endpoint,
             fast=args.fast,
@@ -393,7 +372,11 @@ def _up(args: argparse.Namespace) -> int:
             echo=args.verbose,
             backend=args.backend,
             reality_gap=gap.to_config() if gap is not None else None,
+            console_port=args.console_port if args.console else None,
+            log_dir=logs,
         ):
+            if world is not None:  # before "stack up": the world is part of the bring-up
+                _place_world(args.endpoint, world)
             robot = ", the emulated robot on its wire" if BACKENDS[args.backend].wire_robot else ""
             print(
                 f"stack up on {args.endpoint}: router{robot}, gpn-hil-driver ({args.backend}), "
@@ -401,13 +384,56 @@ def _up(args: argparse.Namespace) -> int:
             )
             if gap is not None:
                 print(gap.describe())
+            if world is not None:
+                print(f"world: {len(world.obstacles)} boxes from {args.world} placed")
+            print(f"logs: {logs}/ (one file per process; -v also echoes them here)")
+            if args.console:
+                print(f"console: http://127.0.0.1:{args.console_port} (open it in a browser)")
             print(f"try: gpn-hil throw --target 1.0 -0.8 --connect {args.endpoint}", flush=True)
             stop.wait()
-    except DaemonError as exc:
+    except (DaemonError, ConnectionError) as exc:  # a daemon did not come up; a map refused
         print(f"error: {exc}", file=sys.stderr)
         return 1
     print("stack stopped")
     return 0
+
+
+def _world(args: argparse.Namespace) -> ObstacleMap | str | None:
+    """The `up --world` map, checked as the driver checks it (None: not asked for), or the
+    error to print."""
+    if args.world is None:
+        return None
+    from gpn_hil.drivers import BACKENDS
+    from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError, check_world_map
+
+    if BACKENDS[args.backend].wire_robot:
+        return (
+            f"--world is for the emulated world; the {args.backend} backend drives a real arm, "
+            "whose obstacles are physical (tell the planner with gpn-hil throw "
+            "--known-obstacles)"
+        )
+    try:
+        return check_world_map(ObstacleMap.load(args.world), args.world)
+    except ObstacleMapError as exc:
+        return str(exc)
+
+
+def _place_world(endpoint: str, world: ObstacleMap) -> None:
+    from gpn_hil.hil.operator import Operator
+    from gpn_hil.interface.bus import open_session
+
+    with open_session(connect=[endpoint]) as session:
+        operator = Operator(session)
+        try:
+            operator.place_obstacles(world)
+        finally:
+            operator.close()
+
+
+def _console(args: argparse.Namespace) -> int:
+    from gpn_hil.console.__main__ import serve
+
+    return serve(args)
 
 
 def _reality_gap(args: argparse.Namespace) -> RealityGap | str | None:
@@ -430,48 +456,11 @@ def _reality_gap(args: argparse.Namespace) -> RealityGap | str | None:
 
 
 def _home(args: argparse.Namespace) -> int:
-    from gpn_hil.hil.stack import wait_for
-    from gpn_hil.interface import messages
-    from gpn_hil.interface.arm import DriverState
-    from gpn_hil.interface.bus import declare_publisher, open_client_session
-    from gpn_hil.robot.baxter import BaxterModel
+    from gpn_hil.hil.arm_commands import ArmCommands
+    from gpn_hil.interface.bus import open_client_session
 
-    latest: dict = {}
-    start = BaxterModel().start_pose
-
-    def keep(key: str, kind: str) -> Callable[[zenoh.Sample], None]:
-        def on_sample(sample: zenoh.Sample) -> None:
-            latest[key] = messages.decode(sample.payload.to_bytes(), kind)
-
-        return on_sample
-
-    with open_client_session(args.connect, args.listen) as session:
-        subscribers = [
-            session.declare_subscriber(key, keep(key, kind))
-            for key, kind in (
-                (messages.DRIVER_STATUS_KEY, "gpn_hil_msgs/msg/DriverStatus"),
-                (messages.JOINT_STATES_KEY, "sensor_msgs/msg/JointState"),
-            )
-        ]
-        if not wait_for(lambda: len(latest) == 2, args.timeout):
-            print("error: no arm driver answers on this endpoint", file=sys.stderr)
-            return 1
-        home_publisher = declare_publisher(session, messages.HOME_KEY)
-        home_publisher.put(messages.encode(messages.message_type("std_msgs/msg/Empty")()))
-
-        def at_start() -> bool:
-            away = np.abs(np.asarray(latest[messages.JOINT_STATES_KEY].position) - start).max()
-            return away < 0.02 and latest[messages.DRIVER_STATUS_KEY].state == DriverState.IDLE
-
-        home = wait_for(at_start, args.timeout)
-        status = latest[messages.DRIVER_STATUS_KEY]
-        for subscriber in subscribers:
-            subscriber.undeclare()
-    if home:
-        print("the arm is at the start pose")
-        return 0
-    print(f"error: not at the start pose: driver {status.state} ({status.reason})", file=sys.stderr)
-    return 1
+    with open_client_session(args.connect, args.listen) as session, ArmCommands(session) as arm:
+        return _report(arm.home(args.timeout))
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -520,6 +509,11 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+# The folder of the committed experiment report (relative to the repository root, where the
+# full run is made).
+COMMITTED_REPORT = "report"
+
+
 def _experiment(args: argparse.Namespace) -> int:
     from gpn_hil.experiments import EXPERIMENTS
     from gpn_hil.experiments.runner import run_experiments
@@ -550,6 +544,16 @@ def _experiment(args: argparse.Namespace) -> int:
         )
     except SettingsError as error:
         print(f"gpn-hil experiment: refused before any work: {error}", file=sys.stderr)
+        return 2
+    partial = args.quick or args.name != "all" or set(overrides) - {"workers"}
+    if partial and Path(args.out).resolve() == Path(COMMITTED_REPORT).resolve():
+        print(
+            f"gpn-hil experiment: refused before any work: {COMMITTED_REPORT}/ holds the "
+            "committed report, written only by the full run (gpn-hil experiment all --out "
+            f"{COMMITTED_REPORT}); a quick, single or changed run would replace it in part. "
+            "Leave --out at its default (out/report) or name another folder.",
+            file=sys.stderr,
+        )
         return 2
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     command = "gpn-hil experiment " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [args.name])
@@ -808,7 +812,37 @@ def build_parser() -> argparse.ArgumentParser:
         "error at release, ball slip, air drag, joint offsets): alone or 'baxter' for the "
         "Baxter preset, or a JSON object of its settings, e.g. '{\"seed\": 3}'. Off by default",
     )
+    up.add_argument(
+        "--log-dir",
+        default="out/logs",
+        help="each process's log goes to DIR/<date-time>/<process>.log (default out/logs)",
+    )
+    up.add_argument(
+        "--world",
+        metavar="FILE",
+        help="obstacle map JSON (gpn-hil/obstacle-map, as --known-obstacles) to place in the "
+        "emulated world once the stack is up; the planner is not told of it. Boxes on the "
+        "robot's base are refused. At run time, world/obstacles replaces the world's boxes",
+    )
+    up.add_argument(
+        "--console",
+        action="store_true",
+        help="also serve the operator console (gpn-hil console) on --console-port",
+    )
+    up.add_argument("--console-port", type=int, default=8080, help="console port (8080)")
     up.set_defaults(handler=_up)
+
+    from gpn_hil.console.__main__ import build_parser as console_parser
+
+    console = sub.add_parser(
+        "console",
+        parents=[console_parser()],
+        add_help=False,
+        conflict_handler="resolve",
+        help="serve the operator console: a live 3-D view of the stack with its controls",
+        description=console_parser().description,
+    )
+    console.set_defaults(handler=_console)
 
     home = sub.add_parser(
         "home",
@@ -946,7 +980,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
-    from gpn_hil.interface.bus import NoStackError
+    from gpn_hil.interface.bus import EXIT_NO_STACK, NoStackError
 
     try:
         return args.handler(args)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Protocol, cast
 
@@ -10,8 +11,9 @@ import matplotlib
 matplotlib.use("Agg")  # headless: figures go to files
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib import patheffects
 
-from gpn_hil.interface.requests import Attempt, AttemptOutcome
+from gpn_hil.interface.requests import Attempt, AttemptOutcome, EvidenceReport, RequestResult
 from gpn_hil.motion.obstacles import BoxObstacle
 from gpn_hil.robot.kinematics import ArmKinematics
 from robot_emulator.world import ThrowResult
@@ -152,11 +154,127 @@ def plot_repertoire(
     return _finish(fig, ax3, "example throws: end effector, ball, landing", title, path)
 
 
+# Colour and marker per outcome (the console's landing markers use the same hues).
 _OUTCOME_STYLE = {
     AttemptOutcome.HIT: ("tab:green", "o"),
-    AttemptOutcome.MISS: ("tab:orange", "x"),
-    AttemptOutcome.BALL_BLOCKED: ("tab:red", "s"),
+    AttemptOutcome.MISS: ("tab:orange", "X"),
+    AttemptOutcome.BALL_BLOCKED: ("tab:purple", "s"),
+    AttemptOutcome.ROBOT_COLLISION: ("tab:red", "P"),
 }
+_OTHER_STYLE = ("tab:gray", "d")
+_LABEL_OUTLINE = [patheffects.withStroke(linewidth=3, foreground="white")]
+
+
+def attempts_figure(
+    target: np.ndarray,
+    tolerance: float,
+    attempts: list[Attempt],
+    obstacles: tuple[BoxObstacle, ...] = (),
+    title: str = "",
+    evidence: EvidenceReport | None = None,
+    result: RequestResult | None = None,
+) -> plt.Figure:
+    """A top view of a retry-until-hit request, zoomed on what happened.
+
+    Drawn: the target's τ circle; every attempt where it ended, by outcome: a landing (hit,
+    miss), the point where a blocked ball stopped (with its height), the place of a robot
+    collision (the planner's evidence region for it, with the link that touched), or, for an
+    attempt that observed nothing, its predicted landing (grey); a numbered label on each,
+    offset so that neighbours stay readable; the obstacles (outlined) and the regions the
+    planner inferred from failures (red, hatched, with their top height). The title says the
+    outcome and the final error. Baxter stands at (0, 0) facing +x.
+
+    Args:
+        target: (2,) m. tolerance: τ, m.
+        attempts: the planner's attempts, as `Operator.throw` returns them.
+        obstacles: boxes to outline (the world's, or those the planner was told of).
+        title: first line of the title (default: the target and τ).
+        evidence: the request's last `EvidenceReport` (inferred regions, collision places).
+        result: the request's result, for the title's outcome.
+    """
+    target = np.asarray(target, float)
+    fig, ax = plt.subplots(figsize=(7.0, 6.4))
+    ax.add_patch(plt.Circle(tuple(target), tolerance, color="tab:green", alpha=0.12, zorder=1))
+    ax.add_patch(
+        plt.Circle(tuple(target), tolerance, fill=False, color="tab:green", lw=1.2, zorder=1)
+    )
+    ax.plot(*target, marker="+", color="tab:green", markersize=16, mew=2, zorder=2)
+    shown = [target - tolerance, target + tolerance]
+    for box in obstacles:
+        corners = np.vstack([box.footprint(), box.footprint()[:1]])
+        ax.plot(corners[:, 0], corners[:, 1], color="black", linewidth=2, zorder=2)
+    inferred = evidence.obstacles.obstacles if evidence is not None else ()
+    for box in inferred:
+        ax.add_patch(
+            plt.Polygon(
+                box.footprint(), closed=True, facecolor="tab:red", alpha=0.2, hatch="///", zorder=1
+            )
+        )
+        top = box.center[2] + box.half_extents[2]
+        x, y = box.footprint().max(axis=0)
+        ax.annotate(f"≤ {top:.2f} m", (x, y), fontsize=7, color="tab:red")
+        shown += [box.footprint().min(axis=0), box.footprint().max(axis=0)]
+    collision_places = {
+        region.attempt: region.point
+        for region in (evidence.regions if evidence is not None else ())
+        if region.source == AttemptOutcome.ROBOT_COLLISION
+    }
+    for attempt in attempts:
+        point, label = _where_it_ended(attempt, collision_places.get(attempt.number))
+        if point is None:
+            continue
+        colour, marker = _OUTCOME_STYLE.get(attempt.outcome, _OTHER_STYLE)
+        if attempt.observed is None and attempt.number not in collision_places:
+            colour, marker = _OTHER_STYLE  # nothing observed: the forward model's prediction
+        ax.plot(*point, marker=marker, color=colour, markersize=9, linestyle="none", zorder=4)
+        angle = np.deg2rad(45 + 75 * attempt.number)  # neighbours' labels point apart
+        ax.annotate(
+            label,
+            point,
+            xytext=(10 * np.cos(angle), 10 * np.sin(angle)),
+            textcoords="offset points",
+            fontsize=9,
+            color=colour,
+            ha=_side(np.cos(angle), "left", "right"),
+            va=_side(np.sin(angle), "bottom", "top"),
+            path_effects=_LABEL_OUTLINE,
+            zorder=5,
+        )
+        shown.append(np.asarray(point))
+    low, high = np.min(shown, axis=0), np.max(shown, axis=0)
+    pad = max(0.15 * float(np.max(high - low)), 0.1)
+    ax.set_xlim(low[0] - pad, high[0] + pad)
+    ax.set_ylim(low[1] - pad, high[1] + pad)
+    if low[0] - pad < 0 < high[0] + pad and low[1] - pad < 0 < high[1] + pad:
+        ax.plot(0, 0, marker=">", color="black", markersize=10, label="Baxter (facing +x)")
+    else:  # the robot is off the picture: say which way it is, at that edge
+        middle = np.mean(shown, axis=0)
+        toward = -middle / max(float(np.linalg.norm(middle)), 1e-9)
+        arrow = "←↙↓↘→↗↑↖"[round(np.degrees(np.arctan2(toward[1], toward[0])) / 45 + 4) % 8]
+        ax.text(
+            0.5 + 0.48 * _side(toward[0], 1, -1, 0),
+            0.5 + 0.48 * _side(toward[1], 1, -1, 0),
+            f"{arrow} Baxter at (0, 0)",
+            transform=ax.transAxes,
+            ha=_side(toward[0], "right", "left"),
+            va=_side(toward[1], "top", "bottom"),
+            fontsize=8,
+            color="0.3",
+            path_effects=_LABEL_OUTLINE,
+        )
+    for outcome, (colour, marker) in _OUTCOME_STYLE.items():
+        ax.plot([], [], marker=marker, color=colour, linestyle="none", label=str(outcome))
+    ax.plot([], [], marker="d", color="tab:gray", linestyle="none", label="nothing observed")
+    if inferred:
+        ax.fill([], [], facecolor="tab:red", alpha=0.2, hatch="///", label="inferred region")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, robot frame)")
+    ax.set_ylabel("y (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, borderaxespad=0)
+    heading = title or f"target ({target[0]:.2f}, {target[1]:.2f}) m, τ = {tolerance:g} m"
+    ax.set_title(f"{heading}\n{_outcome_line(attempts, result)}", fontsize=10)
+    return fig
 
 
 def plot_attempts(
@@ -166,61 +284,55 @@ def plot_attempts(
     path: Path,
     obstacles: tuple[BoxObstacle, ...] = (),
     title: str = "",
-    inferred: tuple[BoxObstacle, ...] = (),
+    evidence: EvidenceReport | None = None,
+    result: RequestResult | None = None,
 ) -> Path:
-    """Save a top-view PNG of a retry-until-hit request: the target and its τ circle, each
-    attempt's predicted landing (small dot, numbered) and observed landing (by outcome), the
-    obstacles, and the regions the planner inferred from failures (red, hatched, with their top
-    height). Baxter stands at (0, 0) facing +x.
-
-    Args:
-        target: (2,) m. tolerance: τ, m.
-        attempts: the planner's attempts, as `Operator.throw` returns them.
-        path: PNG file to write (parent folders are created).
-        obstacles: boxes to outline.
-        title: figure title.
-        inferred: the planner's inferred regions (`EvidenceReport.obstacles`).
-    """
-    fig, ax = plt.subplots(figsize=(6.4, 6.0))
-    ax.add_patch(plt.Circle(tuple(target), tolerance, color="tab:green", alpha=0.15))
-    ax.plot(*target, marker="*", color="tab:green", markersize=14, label="target")
-    for box in obstacles:
-        corners = np.vstack([box.footprint(), box.footprint()[:1]])
-        ax.plot(corners[:, 0], corners[:, 1], color="black", linewidth=2)
-    for box in inferred:
-        ax.add_patch(
-            plt.Polygon(box.footprint(), closed=True, facecolor="tab:red", alpha=0.25, hatch="///")
-        )
-        top = box.center[2] + box.half_extents[2]
-        x, y = box.footprint().max(axis=0)
-        ax.annotate(f"≤ {top:.2f} m", (x, y), fontsize=7, color="tab:red")
-    if inferred:
-        ax.fill([], [], facecolor="tab:red", alpha=0.25, hatch="///", label="inferred region")
-    ax.plot(0, 0, marker="^", color="black", markersize=10, label="Baxter")
-    for attempt in attempts:
-        if attempt.predicted is not None:
-            ax.plot(*attempt.predicted, ".", color="tab:gray")
-            x, y = attempt.predicted
-            ax.annotate(str(attempt.number), (x, y), fontsize=8, color="tab:gray")
-        if attempt.observed is not None:
-            color, marker = _OUTCOME_STYLE.get(attempt.outcome, ("tab:purple", "d"))
-            ax.plot(*attempt.observed, marker=marker, color=color, linestyle="none")
-            x, y = attempt.observed
-            ax.annotate(str(attempt.number), (x, y), fontsize=9, color=color)
-    for outcome, (color, marker) in _OUTCOME_STYLE.items():
-        ax.plot([], [], marker=marker, color=color, linestyle="none", label=f"observed: {outcome}")
-    ax.plot([], [], ".", color="tab:gray", label="predicted (forward model)")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title(title or f"target {np.round(target, 2).tolist()}, τ = {tolerance} m")
+    """Save `attempts_figure` of these arguments as a PNG at `path` (parent folders are
+    created); the written path."""
+    fig = attempts_figure(target, tolerance, attempts, obstacles, title, evidence, result)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def _side(component: float, positive, negative, middle="center"):
+    """`positive`, `negative` or `middle` by the sign of a unit vector's component (|c| > 0.3)."""
+    return positive if component > 0.3 else negative if component < -0.3 else middle
+
+
+def _where_it_ended(attempt: Attempt, collision_place) -> tuple[tuple[float, float] | None, str]:
+    """Where to draw an attempt, and its label: "3 hit", "2 blocked at 0.93 m", "1 collision
+    (r_gripper_r_finger)"."""
+    number = attempt.number
+    if attempt.outcome == AttemptOutcome.ROBOT_COLLISION and collision_place is not None:
+        link = re.search(r"robot/(\S+) touched", attempt.reason)
+        where = f" ({link.group(1)})" if link else ""
+        return (float(collision_place[0]), float(collision_place[1])), f"{number} collision{where}"
+    if attempt.observed is not None:
+        x, y = attempt.observed[:2]
+        if attempt.outcome == AttemptOutcome.BALL_BLOCKED:
+            height = re.search(r"at ([0-9.]+) m height", attempt.reason)
+            return (x, y), f"{number} blocked" + (f" at {height.group(1)} m" if height else "")
+        return (x, y), f"{number} {attempt.outcome}"
+    if attempt.predicted is not None:
+        x, y = attempt.predicted[:2]
+        return (x, y), f"{number} {attempt.outcome} (predicted)"
+    return None, ""
+
+
+def _outcome_line(attempts: list[Attempt], result: RequestResult | None) -> str:
+    """The title's second line: the outcome and the final error."""
+    last = attempts[-1] if attempts else None
+    error = (
+        f", {100 * last.error_m:.1f} cm off"
+        if last is not None and last.error_m is not None
+        else ""
+    )
+    if result is not None:
+        return result.describe().split(":")[0] + error
+    return f"{len(attempts)} attempts, the last: {last.outcome if last else '-'}{error}"
 
 
 def plot_training(

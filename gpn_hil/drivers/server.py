@@ -19,6 +19,7 @@ silent for `SafetySettings.watchdog_s` (the watchdog).
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
 import threading
@@ -40,6 +41,7 @@ from gpn_hil.interface.arm import (
     validate_throw,
 )
 from gpn_hil.interface.bus import declare_exact_subscriber, declare_publisher
+from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError, check_world_map
 
 if TYPE_CHECKING:
     import zenoh
@@ -102,6 +104,12 @@ class DriverServer:
         # An engage is taken from any key that overlaps robot/estop (`robot/**` too): stopping
         # is the one command that is never refused for how it was addressed.
         self._subscribers.append(session.declare_subscriber(messages.ESTOP_KEY, self._on_estop))
+        # The obstacles placed in the arm's world, for whoever asks (a console that starts
+        # after a map was put); None until a map is placed.
+        self._world: ObstacleMap | None = None
+        self._world_queries = session.declare_queryable(
+            messages.OBSTACLES_KEY, self._on_world_query
+        )
         self._threads = [
             threading.Thread(target=self._publish_states, name="joint-states", daemon=True),
             threading.Thread(target=self._publish_status_periodically, name="status", daemon=True),
@@ -248,22 +256,29 @@ class DriverServer:
             self._handle_throw(payload)
 
     def _handle_obstacles(self, payload: bytes) -> None:
-        from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
-
         if self.state == DriverState.EXECUTING:
             self._refuse("obstacle map refused: a throw is executing")
             return
         try:
             obstacles = ObstacleMap.decode(payload, messages.OBSTACLES_KEY)
+            check_world_map(obstacles, messages.OBSTACLES_KEY)
         except ObstacleMapError as exc:
             self._refuse(f"bad obstacle map: {exc}")
             return
-        placed = self.driver.set_obstacles(tuple(obstacles.obstacles))
-        logger.info(
-            "obstacle map with %d boxes (%s)",
-            len(obstacles.obstacles),
-            "placed" if placed else "noted",
-        )
+        if not self.driver.set_obstacles(tuple(obstacles.obstacles)):
+            self._refuse(
+                f"obstacle map refused: the {self.driver.backend} backend drives a real arm, "
+                "whose obstacles are physical (tell the planner of them with a request's "
+                "obstacles)"
+            )
+            return
+        self._world = obstacles
+        logger.info("obstacle map with %d boxes placed", len(obstacles.obstacles))
+
+    def _on_world_query(self, query) -> None:
+        """Answer a get on world/obstacles with the map placed now (an empty one before any)."""
+        world = self._world or ObstacleMap((), "nothing placed yet")
+        query.reply(messages.OBSTACLES_KEY, json.dumps(world.to_dict()).encode())
 
     def _handle_home(self, payload: bytes) -> None:
         try:
@@ -366,3 +381,4 @@ class DriverServer:
             thread.join(timeout=1)
         for subscriber in self._subscribers:
             subscriber.undeclare()
+        self._world_queries.undeclare()

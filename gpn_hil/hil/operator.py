@@ -14,7 +14,9 @@ regions a planner kept across requests (`keep_evidence=True`).
 
 Neither sends into the void: `throw` first waits until a planner's request subscriber matches
 (an "error" result saying so if none does within `ready_timeout_s`), and `place_obstacles` until
-a subscriber of obstacle maps does (`ConnectionError` if none). No pause is needed after opening
+a subscriber of obstacle maps does, then until the arm driver holds the map (`ConnectionError`
+if none matches, or the driver refuses or does not confirm it); `world` asks the driver what
+its world holds. No pause is needed after opening
 the session. A planner that goes away mid-request (its liveliness token planner/alive dropped:
 the process ended, or its link to the router) ends the wait at once with an "error" result
 saying so. Ctrl-C while `throw` waits cancels the request (planner/cancel) and returns the
@@ -23,6 +25,7 @@ planner's "cancelled" result; a second Ctrl-C stops waiting for it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import queue
@@ -33,7 +36,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from gpn_hil.hil.stack import wait_until_matched
+from gpn_hil.hil.stack import wait_for, wait_until_matched
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import declare_publisher
 from gpn_hil.interface.requests import (
@@ -47,7 +50,7 @@ from gpn_hil.interface.requests import (
     RequestStatus,
     ThrowRequest,
 )
-from gpn_hil.motion.obstacles import ObstacleMap
+from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
 
 logger = logging.getLogger(__name__)
 # After Ctrl-C, how long to wait for the planner's "cancelled": a throw in flight ends within the
@@ -126,17 +129,66 @@ class Operator:
         return False
 
     def place_obstacles(self, obstacles: ObstacleMap) -> None:
-        """Set the world's obstacles (the emulator places them; the tracker's cameras see them).
+        """Set the world's obstacles (the emulator places them; the tracker's cameras see them),
+        and return once the arm driver has placed them: its answer to a get on world/obstacles
+        is this map.
 
         Raises:
-            ConnectionError: nothing subscribes to obstacle maps within `ready_timeout_s`.
+            ConnectionError: nothing subscribes to obstacle maps within `ready_timeout_s`; the
+                driver refused the map (a real arm, a box on the robot's base: its reason is in
+                the message); or it did not confirm the map within `ready_timeout_s`.
         """
         if not wait_until_matched(self._obstacles, timeout=self.ready_timeout_s):
             raise ConnectionError(
                 f"nothing subscribes to {messages.OBSTACLES_KEY} after "
                 f"{self.ready_timeout_s:.0f} s (are gpn-hil-driver and gpn-hil-tracker up?)"
             )
-        self._obstacles.put(json.dumps(obstacles.to_dict()).encode())
+        statuses: list = []  # the driver's, from before the put on: a refusal shows there
+
+        def keep(sample) -> None:
+            with contextlib.suppress(messages.MessageError):
+                statuses.append(
+                    messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus")
+                )
+
+        subscriber = self.session.declare_subscriber(messages.DRIVER_STATUS_KEY, keep)
+        try:
+            if not wait_for(lambda: statuses, self.ready_timeout_s):
+                raise ConnectionError(f"no arm driver status on {messages.DRIVER_STATUS_KEY}")
+            rejected = statuses[-1].rejected
+            self._obstacles.put(json.dumps(obstacles.to_dict()).encode())
+
+            def refusal() -> str | None:
+                late = [s for s in statuses if s.rejected > rejected and "obstacle map" in s.reason]
+                return late[0].reason if late else None
+
+            placed = wait_for(
+                lambda: refusal() is not None or self.world() == obstacles,
+                self.ready_timeout_s,
+                every=0.1,
+            )
+        finally:
+            subscriber.undeclare()
+        reason = refusal()
+        if reason is not None:
+            raise ConnectionError(f"the arm driver refused the obstacle map: {reason}")
+        if not placed:
+            raise ConnectionError(
+                f"the arm driver did not confirm the obstacle map within "
+                f"{self.ready_timeout_s:.0f} s"
+            )
+
+    def world(self) -> ObstacleMap | None:
+        """The obstacles the arm driver has placed in its world (a get on world/obstacles);
+        None if no driver answers (or its answer is not a map)."""
+        for reply in self.session.get(messages.OBSTACLES_KEY, timeout=2.0):
+            if reply.ok is None:
+                continue
+            try:
+                return ObstacleMap.decode(reply.ok.payload.to_bytes(), messages.OBSTACLES_KEY)
+            except ObstacleMapError as exc:
+                logger.warning("dropped a world map: %s", exc)
+        return None
 
     def throw(
         self,
@@ -150,9 +202,11 @@ class Operator:
         seed: int | None = None,
         keep_evidence: bool = False,
         on_evidence: Callable[[EvidenceReport], None] = lambda evidence: None,
+        on_sent: Callable[[ThrowRequest], None] = lambda request: None,
     ) -> tuple[RequestResult, list[Attempt]]:
         """Request a throw and follow it to the end: (result, attempts in order). The request's
         last `EvidenceReport` is in `self.evidence` afterwards (None if the planner sent none).
+        `on_sent` gets the request once it is sent (its `request_id` is what `cancel` takes).
 
         Raises:
             RequestError: the request is outside the schema (`ThrowRequest.checked`), before
@@ -185,6 +239,7 @@ class Operator:
             )
             return RequestResult(request.request_id, RequestStatus.ERROR, reason=reason), attempts
         self._requests.put(request.encode())
+        on_sent(request)
         result: RequestResult | None = None
         seen_planner = self.planners > 0
 

@@ -70,57 +70,71 @@ class Daemon:
 
 @contextlib.contextmanager
 def running(
-    module: str, *args: str, ready: str = "ready", timeout: float = 60.0, echo: bool = False
+    module: str,
+    *args: str,
+    ready: str = "ready",
+    timeout: float = 60.0,
+    echo: bool = False,
+    log_file: Path | None = None,
 ) -> Iterator[Daemon]:
     """`python -m module args…` for the duration of the block.
 
-    Yields the `Daemon`; its output lines so far are in `.log`. Raises `DaemonError` if it exits
-    or does not print `ready` within `timeout`, or does not exit 0 on SIGINT at the end.
+    Yields the `Daemon`; its output lines so far are in `.log`, and in `log_file` when one is
+    given (written as they come). Raises `DaemonError` if it exits or does not print `ready`
+    within `timeout`, or does not exit 0 on SIGINT at the end.
     """
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    process = subprocess.Popen(
-        [sys.executable, "-m", module, *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=env,
-    )
-    daemon = Daemon(process)
-    seen = threading.Event()
+    # The log is opened before the process starts: one that cannot be written is an error
+    # here, not a reader thread that dies and leaves the process blocked on a full pipe.
+    log = open(log_file, "a", buffering=1) if log_file is not None else contextlib.nullcontext()  # noqa: SIM115
+    with log as sink:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        process = subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+        )
+        daemon = Daemon(process)
+        seen = threading.Event()
 
-    def pump() -> None:
-        assert process.stdout is not None  # stdout=PIPE
-        for line in process.stdout:
-            line = line.rstrip("\n")
-            daemon.log.append(line)
-            if echo and "build time" not in line:
-                print(f"[{module}] {line}", flush=True)
-            if ready in line:
-                seen.set()
+        def pump() -> None:
+            assert process.stdout is not None  # stdout=PIPE
+            for line in process.stdout:
+                line = line.rstrip("\n")
+                daemon.log.append(line)
+                if sink is not None:
+                    sink.write(line + "\n")
+                if echo and "build time" not in line:
+                    print(f"[{module}] {line}", flush=True)
+                if ready in line:
+                    seen.set()
 
-    reader = threading.Thread(target=pump, daemon=True)
-    reader.start()
-    deadline = time.monotonic() + timeout
-    while not seen.is_set():
-        if process.poll() is not None or time.monotonic() > deadline:
-            process.kill()
-            reader.join(timeout=5)
-            raise DaemonError(f"{module} did not come up:\n" + "\n".join(daemon.log))
-        time.sleep(0.05)
-    try:
-        yield daemon
-    finally:
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-            try:
-                process.wait(timeout=20)
-            except subprocess.TimeoutExpired as exc:
+        reader = threading.Thread(target=pump, daemon=True)
+        reader.start()
+        deadline = time.monotonic() + timeout
+        while not seen.is_set():
+            if process.poll() is not None or time.monotonic() > deadline:
                 process.kill()
-                process.wait()
-                raise DaemonError(f"{module} ignored SIGINT:\n" + "\n".join(daemon.log)) from exc
-        reader.join(timeout=5)
-    if process.returncode not in (0, -signal.SIGINT):
-        raise DaemonError(f"{module} exited {process.returncode}:\n" + "\n".join(daemon.log))
+                reader.join(timeout=5)
+                raise DaemonError(f"{module} did not come up:\n" + "\n".join(daemon.log))
+            time.sleep(0.05)
+        try:
+            yield daemon
+        finally:
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+                try:
+                    process.wait(timeout=20)
+                except subprocess.TimeoutExpired as exc:
+                    process.kill()
+                    process.wait()
+                    raise DaemonError(
+                        f"{module} ignored SIGINT:\n" + "\n".join(daemon.log)
+                    ) from exc
+            reader.join(timeout=5)
+        if process.returncode not in (0, -signal.SIGINT):
+            raise DaemonError(f"{module} exited {process.returncode}:\n" + "\n".join(daemon.log))
 
 
 # s of joint-state silence before the driver faults, when the robot is emulated on this host.
@@ -136,8 +150,16 @@ def local_stack(
     backend: str = "emulator",
     refine: bool = True,
     reality_gap: str | bool | Mapping[str, object] | None = None,
+    console_port: int | None = None,
+    log_dir: Path | None = None,
 ) -> Iterator[str]:
     """Router, arm driver, tracker and planner on one loopback endpoint.
+
+    `console_port`: also serve the operator console (`python -m gpn_hil.console`) on
+    http://127.0.0.1:console_port, started last, once the stack serves.
+
+    `log_dir`: write each process's output (its log at INFO) to `log_dir/<name>.log`: router,
+    wire_robot, driver, tracker, planner, console.
 
     With a real-arm `backend` (one of `gpn_hil.drivers.BACKENDS` with a wire robot) the driver
     talks to the pybullet Baxter impersonating that robot on its wire protocol
@@ -152,8 +174,8 @@ def local_stack(
 
     Raises:
         ValueError: an unknown backend, or a reality gap asked of a real-arm backend.
-        DaemonError: `endpoint` is taken (another stack?), before anything starts; or a daemon
-            did not come up.
+        DaemonError: `endpoint` (or the console's port) is taken (another stack?), before
+            anything starts; or a daemon did not come up.
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
@@ -167,6 +189,8 @@ def local_stack(
         raise DaemonError(
             f"{endpoint} is already in use on this host (another `gpn-hil up`?); nothing started"
         )
+    if console_port is not None and endpoint_in_use(f"tcp/127.0.0.1:{console_port}"):
+        raise DaemonError(f"the console's port {console_port} is already in use; nothing started")
     connect = ["--connect", endpoint]
     driver_args = [*connect, "-v", "--backend", backend, *(["--fast"] if fast else [])]
     planner_args = [*connect, "-v", *(["--model", model] if model else [])]
@@ -186,15 +210,22 @@ def local_stack(
             config = folder / f"{backend}.json"
             config.write_text(json.dumps({"reality_gap": reality_gap}))
             driver_args += ["--config", str(config)]
-        stack.enter_context(running("gpn_hil.interface.router", "--listen", endpoint, echo=echo))
+        if log_dir is not None:
+            Path(log_dir).mkdir(parents=True, exist_ok=True)
+
+        def start(name: str, module: str, *args: str) -> None:
+            log_file = None if log_dir is None else Path(log_dir) / f"{name}.log"
+            stack.enter_context(running(module, *args, echo=echo, log_file=log_file))
+
+        start("router", "gpn_hil.interface.router", "--listen", endpoint)
         if BACKENDS[backend].wire_robot:
-            stack.enter_context(
-                running("robot_emulator.wire_robots", "--robot", backend, *connect, echo=echo)
-            )
-        stack.enter_context(running("gpn_hil.drivers.daemon", *driver_args, echo=echo))
-        stack.enter_context(running("tracking.daemon", *connect, "-v", echo=echo))
-        stack.enter_context(running("gpn_hil.hil.planner_daemon", *planner_args, echo=echo))
+            start("wire_robot", "robot_emulator.wire_robots", "--robot", backend, *connect)
+        start("driver", "gpn_hil.drivers.daemon", *driver_args)
+        start("tracker", "tracking.daemon", *connect, "-v")
+        start("planner", "gpn_hil.hil.planner_daemon", *planner_args)
         wait_until_serving(endpoint)
+        if console_port is not None:
+            start("console", "gpn_hil.console", "--port", str(console_port), *connect, "-v")
         yield endpoint
 
 

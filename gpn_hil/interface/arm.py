@@ -79,7 +79,14 @@ from enum import StrEnum
 
 import numpy as np
 
-from gpn_hil.interface.messages import header, message_type, seconds, stamp_problem
+from gpn_hil.interface.messages import (
+    MessageError,
+    decode,
+    header,
+    message_type,
+    seconds,
+    stamp_problem,
+)
 from gpn_hil.motion.trajectory import MIN_SEGMENT_S, JointTrajectory
 from gpn_hil.robot.baxter import BaxterModel, JointLimits
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
@@ -500,6 +507,19 @@ def throw_command(
         ),
         release_time=float(release_time),
     )
+
+
+def right_arm_positions(payload: bytes) -> np.ndarray | None:
+    """The right arm's joint positions (7,) rad, in `RIGHT_ARM_JOINTS` order, from a
+    robot/joint_states payload; None if it does not decode, lacks one of the 7 joints, or holds
+    a position that is not finite."""
+    try:
+        state = decode(payload, "sensor_msgs/msg/JointState")
+        names = list(state.name)
+        positions = np.asarray(state.position, float)[[names.index(j) for j in RIGHT_ARM_JOINTS]]
+    except (MessageError, ValueError, IndexError):
+        return None
+    return positions if np.all(np.isfinite(positions)) else None
 
 
 def joint_state_msg(stamp: float, names: tuple[str, ...], q: np.ndarray, qd: np.ndarray):

@@ -163,6 +163,10 @@ class NoStackError(ConnectionError):
     """Nothing answers on the endpoints a client command was given."""
 
 
+# The exit status of a client command that finds no stack there (`NoStackError`).
+EXIT_NO_STACK = 3
+
+
 def open_client_session(connect: list[str], listen: list[str]) -> zenoh.Session:
     """A client command's session: to `connect` (default `LOCAL_ROUTER` when neither list is
     given).

@@ -353,6 +353,14 @@ class RequestResult:
             }
         ).encode()
 
+    def describe(self) -> str:
+        """One line for an operator: "hit on attempt 2 of 2", "miss after 10 attempts: …"."""
+        if self.status == RequestStatus.HIT:
+            return f"hit on attempt {self.hit_attempt} of {self.attempts}"
+        made = f" after {self.attempts} attempt{'s' if self.attempts != 1 else ''}"
+        said = self.reason and self.reason != self.status  # a miss's reason may be just "miss"
+        return f"{self.status}{made}" + (f": {self.reason}" if said else "")
+
     @classmethod
     def decode(cls, payload: bytes | str) -> RequestResult:
         """Raises: RequestError naming the field that is wrong."""

@@ -20,6 +20,7 @@ Units are metres and radians in the world frame (robot at the origin facing +x, 
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -194,6 +195,24 @@ def _rectangle_overlaps_box(corners: np.ndarray, low: np.ndarray, high: np.ndarr
         if a.max() <= b.min() or b.max() <= a.min():
             return False
     return True
+
+
+def check_world_map(obstacles: ObstacleMap, source: str) -> ObstacleMap:
+    """`obstacles` if they may be placed in the (emulated) world: clear of the shipped Baxter's
+    base (`robot_keep_out`); the driver, the tracker and `gpn-hil up --world` all check this.
+
+    Raises:
+        ObstacleMapError: a box overlaps the base, named with the keep-out's extent.
+    """
+    obstacles.check_clear_of(_baxter_keep_out(), source)
+    return obstacles
+
+
+@functools.cache
+def _baxter_keep_out() -> tuple[np.ndarray, np.ndarray]:
+    from gpn_hil.robot.baxter import BaxterModel
+
+    return robot_keep_out(BaxterModel())
 
 
 def robot_keep_out(model: object) -> tuple[np.ndarray, np.ndarray]:

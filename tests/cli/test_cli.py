@@ -54,6 +54,25 @@ def test_experiments_leave_the_committed_report_alone_by_default() -> None:
     assert build_parser().parse_args(["experiment", "1", "--out", "report"]).out == "report"
 
 
+@pytest.mark.parametrize(
+    "partial", [["1"], ["all", "--quick"], ["all", "--grid", "3"], ["2", "--out", "./report/"]]
+)
+def test_a_partial_run_refuses_to_write_the_committed_report(
+    partial: list[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    from gpn_hil.cli import main
+
+    monkeypatch.chdir(tmp_path)  # a report/ here is the one the guard protects
+    (tmp_path / "report").mkdir()
+    (tmp_path / "report" / "report.md").write_text("the committed report\n")
+    arguments = ["experiment", *partial]
+    arguments += [] if "--out" in partial else ["--out", "report"]
+    assert main(arguments) == 2
+    assert "written only by the full run" in capsys.readouterr().err
+    assert (tmp_path / "report" / "report.md").read_text() == "the committed report\n"
+    assert sorted(p.name for p in (tmp_path / "report").iterdir()) == ["report.md"]
+
+
 @pytest.mark.stack
 def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
     result = _run("demo", "--fast", "--out", str(tmp_path))

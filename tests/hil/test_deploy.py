@@ -294,10 +294,15 @@ def test_the_operator_reads_the_status_streams(sessions: dict[str, zenoh.Session
         messages.EVIDENCE_KEY: "planner",
     }
     inboxes = {key: Inbox(sessions, "operator", key) for key in streams}
-    for key, sender in streams.items():
+    # The console shows whoever's request and the world's obstacles as they change: what one
+    # operator puts, another user reading the status streams sees (the admin here: a session
+    # does not match its own subscriber across the router).
+    shared = {messages.REQUESTS_KEY: "operator", messages.OBSTACLES_KEY: "operator"}
+    inboxes |= {key: Inbox(sessions, "admin", key) for key in shared}
+    for key, sender in (streams | shared).items():
         assert wait_until_matched(sessions[sender], key, TIMEOUT_S), key
         sessions[sender].put(key, sender.encode())
-    for key, sender in streams.items():
+    for key, sender in (streams | shared).items():
         assert inboxes[key].received(sender.encode()), key
 
 
@@ -324,6 +329,28 @@ def test_only_the_driver_may_query_the_robot_description(
         assert asked == [b"driver"]
     finally:
         queryable.undeclare()
+
+
+@pytest.mark.stack
+def test_operators_ask_only_the_driver_for_the_world(sessions: dict[str, zenoh.Session]) -> None:
+    def serve(user: str) -> zenoh.Queryable:
+        return sessions[user].declare_queryable(
+            messages.OBSTACLES_KEY,
+            lambda query: query.reply(messages.OBSTACLES_KEY, user.encode()),
+        )
+
+    # The driver's answer and an impostor's: the router lets only the driver declare it.
+    queryables = [serve("driver"), serve("tracker")]
+    try:
+        for user in ("operator", "admin"):
+            replies = list(sessions[user].get(messages.OBSTACLES_KEY, timeout=TIMEOUT_S))
+            assert [reply.ok.payload.to_bytes() for reply in replies if reply.ok] == [b"driver"]
+        # The tracker may not ask: its get reaches no queryable but its own, in its session.
+        replies = sessions["tracker"].get(messages.OBSTACLES_KEY, timeout=2.0)
+        assert [reply.ok.payload.to_bytes() for reply in replies if reply.ok] == [b"tracker"]
+    finally:
+        for queryable in queryables:
+            queryable.undeclare()
 
 
 @pytest.mark.stack

@@ -208,6 +208,42 @@ def test_up_brings_the_stack_up_and_shuts_it_down_on_ctrl_c() -> None:
     assert up.returncode == 0 and "stack stopped" in up.log[-1]
 
 
+def test_up_places_the_world_file_and_the_world_key_replaces_it(tmp_path: Path) -> None:
+    from gpn_hil.motion.obstacles import BoxObstacle
+
+    on_the_base = ObstacleMap((BoxObstacle("crate", (0.1, 0.0, 0.2), (0.2, 0.2, 0.2)),))
+    wall, other = (
+        ObstacleMap((WALL,)),
+        ObstacleMap((BoxObstacle("box", (1.5, 0.8, 0.2), (0.2,) * 3),)),
+    )
+    bad, good = on_the_base.save(tmp_path / "bad.json"), wall.save(tmp_path / "wall.json")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    refused = [
+        (["--world", str(bad)], "overlaps the robot base"),
+        (["--world", str(good), "--backend", "baxter"], "whose obstacles are physical"),
+        (["--world", str(tmp_path / "missing.json")], "cannot read"),
+    ]
+    for arguments, reason in refused:  # before anything starts: exit 2, no stack
+        command = [sys.executable, "-m", "gpn_hil.cli", "up", "--endpoint", endpoint, *arguments]
+        result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+        assert result.returncode == 2 and reason in result.stderr, result
+        assert "stack up" not in result.stdout
+    up_args = ("up", "--endpoint", endpoint, "--fast", "--world", str(good))
+    with (
+        running("gpn_hil.cli", *up_args, ready="stack up") as up,
+        open_session(connect=[endpoint]) as session,
+    ):
+        operator = Operator(session, ready_timeout_s=20.0)
+        assert operator.world() == wall  # placed before "stack up"
+        operator.place_obstacles(other)  # world/obstacles replaces the world's boxes
+        assert operator.world() == other
+        with pytest.raises(ConnectionError, match=r"refused the obstacle map.*overlaps the robot"):
+            operator.place_obstacles(on_the_base)  # the driver refuses it, and keeps the other
+        assert operator.world() == other
+        operator.close()
+    assert f"world: 1 boxes from {good} placed" in "\n".join(up.log)
+
+
 def test_a_session_is_recorded_to_mcap_and_replayed(stack, tmp_path) -> None:
     import subprocess
     import sys

@@ -1,0 +1,294 @@
+"""The console's 3-D view: what it draws in the viser scene, and nothing about where it comes from.
+
+World frame as everywhere in the stack: the floor is z = 0, Baxter's base stands at (0, 0, h)
+facing +x (`BaxterModel.base_height`), distances in metres. Scene names:
+
+    /robot            Baxter from the URDF the stack uses; the right arm follows joint states
+    /ball, /trail     the ball's latest tracked position, and its path in the current throw
+    /world/<name>     the world's obstacles (world/obstacles), grey
+    /known/<name>     obstacles the request on show told the planner about, blue wireframe
+    /inferred/<name>  regions the planner inferred from failures (planner/evidence), red
+    /target           the target, with its tolerance circle τ
+    /landings/<n>     attempt n's landing (or predicted point when nothing landed), by outcome
+
+Every method may be called from any thread: viser queues the messages to the browser, and the
+nodes each method replaces are swapped under one lock.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import fast_simplification
+import numpy as np
+import trimesh
+import viser
+import yourdfpy
+from viser.extras import ViserUrdf
+
+from gpn_hil.interface.requests import Attempt, AttemptOutcome
+from gpn_hil.motion.obstacles import BoxObstacle, ObstacleMap
+from gpn_hil.robot.baxter import LEFT_ARM_JOINTS, BaxterModel, resolved_urdf_path
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
+
+# RGB per outcome, for the landing markers and the legend (the PNGs use the same hues).
+OUTCOME_COLOURS: dict[AttemptOutcome, tuple[int, int, int]] = {
+    AttemptOutcome.HIT: (30, 170, 60),
+    AttemptOutcome.MISS: (240, 140, 20),
+    AttemptOutcome.BALL_BLOCKED: (140, 60, 200),
+    AttemptOutcome.ROBOT_COLLISION: (220, 30, 30),
+}
+OTHER_OUTCOME_COLOUR = (120, 120, 120)
+BALL_COLOUR = (230, 200, 0)
+TARGET_COLOUR = (20, 120, 220)
+LANDING_MARKER_RADIUS = 0.045
+# The ball's path keeps at most this many points (about 2 s at the tracker's 240 Hz).
+TRAIL_POINTS = 480
+# How far the console decimates the robot's meshes (see `_lighten`): each keeps this share
+# of its triangles, and at least this many.
+KEPT_FACE_SHARE = 0.15
+MIN_FACES_PER_MESH = 500
+# Links drawn with their collision mesh instead of their visual one (see `_lighten`).
+STATIC_LINKS = ("pedestal", "torso")
+# Segments of the drawn tolerance circle.
+CIRCLE_SEGMENTS = 64
+
+
+def _lighten(urdf: yourdfpy.URDF) -> yourdfpy.URDF:
+    """`urdf` with fewer triangles to draw, each mesh in one flat colour (its material's).
+
+    Baxter's visual meshes hold 413,000 triangles: a 15 MB page to load, and frames that take a
+    software renderer (a browser with no GPU, as in CI) seconds each. Here each moving link's
+    mesh is decimated to `KEPT_FACE_SHARE` of its triangles (fast-simplification's quadric
+    decimation), and the static pedestal and torso are drawn with their own collision meshes
+    (the same origin; decimation tears their thin CAD shells apart). About 60,000 triangles are
+    left; at the console's scale they look the same.
+    """
+    collision_mesh = {
+        Path(link.visuals[0].geometry.mesh.filename).name: link.collisions[0].geometry.mesh.filename
+        for name, link in urdf.link_map.items()
+        if name in STATIC_LINKS
+    }
+    for name, mesh in list(urdf.scene.geometry.items()):
+        visual = mesh.visual
+        if isinstance(visual, trimesh.visual.TextureVisuals):
+            colour = np.asarray(visual.material.main_color)
+        else:
+            colour = np.asarray(visual.face_colors[0])
+        faces = max(MIN_FACES_PER_MESH, round(len(mesh.faces) * KEPT_FACE_SHARE))
+        if name in collision_mesh:
+            mesh = trimesh.load(collision_mesh[name], force="mesh")
+        elif len(mesh.faces) > faces:
+            # Plain C-contiguous copies: fast-simplification refuses trimesh's tracked arrays.
+            vertices, triangles = fast_simplification.simplify(
+                np.array(mesh.vertices, np.float64),
+                np.array(mesh.faces, np.int64),
+                target_count=faces,
+            )
+            mesh = trimesh.Trimesh(vertices, triangles, process=False)
+        mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=colour)
+        urdf.scene.geometry[name] = mesh
+    return urdf
+
+
+def _split_robot() -> tuple[yourdfpy.URDF, yourdfpy.URDF, np.ndarray]:
+    """Baxter as (body, right arm, the arm's root pose (4, 4) in the base frame).
+
+    The right arm (every link below the parent of right_s0) is its own URDF, so that drawing a
+    joint state poses only its ~20 joint frames; viser's URDF update recomputes every joint of
+    the model it is given, and the whole Baxter has 56 (13 ms a pose here, the arm alone a
+    fraction of that). The body, with the left arm and the head, never moves.
+    """
+    whole = yourdfpy.URDF.load(str(resolved_urdf_path()), load_meshes=False)
+    mount = whole.joint_map[RIGHT_ARM_JOINTS[0]].parent
+    arm_links = {mount}
+    while True:  # every link below the mount, whatever order the URDF lists its joints in
+        below = {joint.child for joint in whole.robot.joints if joint.parent in arm_links}
+        if below <= arm_links:
+            break
+        arm_links |= below
+    body_links = ({link.name for link in whole.robot.links} - arm_links) | {mount}
+
+    def part(name: str, links: set[str], root: str) -> yourdfpy.URDF:
+        robot = yourdfpy.Robot(
+            name=name,
+            links=[link for link in whole.robot.links if link.name in links],
+            joints=[
+                joint
+                for joint in whole.robot.joints
+                if joint.child in links and joint.child != root
+            ],
+            materials=whole.robot.materials,
+        )
+        return _lighten(yourdfpy.URDF(robot))
+
+    body = part("baxter_body", body_links, whole.base_link)
+    arm = part("baxter_right_arm", arm_links, mount)
+    return body, arm, whole.get_transform(mount, whole.base_link)
+
+
+def _yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """wxyz of a rotation by `yaw` about z."""
+    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
+
+
+class ConsoleScene:
+    """Draws the stack's state into a viser server's scene.
+
+    Args:
+        server: the viser server the page is served from.
+        model: the robot (its URDF, base height and the poses of the joints that do not throw).
+    """
+
+    def __init__(self, server: viser.ViserServer, model: BaxterModel) -> None:
+        self.server = server
+        self.base_height = model.base_height
+        scene = server.scene
+        scene.set_up_direction("+z")
+        # Plain lights, no shadows and no environment map: with them, a browser without a GPU
+        # (software WebGL) took 10-12 s from page load to the first frame with the robot on it
+        # here, without them 2.5-3.3 s (benchmarks/console_speed.py).
+        scene.configure_default_lights(cast_shadow=False)
+        scene.configure_environment_map(None)
+        # From beyond the floor where throws land (mostly ahead of the robot and to its right,
+        # 0.5-2.2 m out), looking back at the robot: a wall between them hides nothing.
+        server.initial_camera.position = (2.9, -2.9, 2.3)
+        server.initial_camera.look_at = (0.5, -0.5, 0.4)
+        scene.add_grid("/floor", width=8.0, height=8.0, cell_size=0.25, section_size=1.0)
+        scene.add_frame("/robot", position=(0.0, 0.0, self.base_height), show_axes=False)
+        body, arm, mount = _split_robot()
+        self.body = ViserUrdf(server, body, root_node_name="/robot")
+        resting = dict(zip(LEFT_ARM_JOINTS, model.config.left_arm_pose, strict=True))
+        self.body.update_cfg(
+            np.array([resting.get(name, 0.0) for name in self.body.get_actuated_joint_names()])
+        )
+        scene.add_frame(
+            "/robot/right_arm",
+            wxyz=viser.transforms.SO3.from_matrix(mount[:3, :3]).wxyz,
+            position=mount[:3, 3],
+            show_axes=False,
+        )
+        self.arm = ViserUrdf(server, arm, root_node_name="/robot/right_arm")
+        names = self.arm.get_actuated_joint_names()
+        self._right_arm = np.array([names.index(joint) for joint in RIGHT_ARM_JOINTS])
+        self._configuration = np.zeros(len(names))
+        self.show_arm(np.asarray(model.start_pose, float))
+        self._ball = scene.add_icosphere("/ball", radius=0.035, color=BALL_COLOUR, visible=False)
+        self._trail: list[np.ndarray] = []
+        self._target_nodes: list = []
+        self._boxes: dict[str, list] = {"world": [], "known": [], "inferred": []}
+        self._landings: list = []
+        self._nodes_lock = threading.Lock()
+
+    def show_arm(self, positions: np.ndarray) -> None:
+        """Pose the right arm: `positions` (7,) rad in `RIGHT_ARM_JOINTS` order."""
+        self._configuration[self._right_arm] = positions
+        with self.server.atomic():
+            self.arm.update_cfg(self._configuration)
+
+    def show_ball(self, position: np.ndarray, new_throw: bool = False) -> None:
+        """Move the ball to `position` (3,) m and extend its trail (`new_throw`: a new trail).
+        The ball stays where it was last seen: after a throw, where it landed."""
+        if new_throw:
+            self._trail.clear()
+        self._ball.position = np.asarray(position, float)
+        self._ball.visible = True
+        self._trail.append(np.asarray(position, float))
+        del self._trail[:-TRAIL_POINTS]
+        if len(self._trail) >= 2:
+            self.server.scene.add_point_cloud(
+                "/trail",
+                np.array(self._trail, np.float32),
+                BALL_COLOUR,
+                point_size=0.015,
+                point_shape="circle",
+            )
+
+    def show_obstacles(self, group: str, obstacles: ObstacleMap | tuple[BoxObstacle, ...]) -> None:
+        """Replace the boxes of `group` ("world", "known" or "inferred")."""
+        boxes = obstacles.obstacles if isinstance(obstacles, ObstacleMap) else obstacles
+        style = {
+            "world": {"color": (150, 150, 150), "opacity": 0.9},
+            "known": {"color": (40, 90, 230), "wireframe": True},
+            "inferred": {"color": (220, 40, 40), "opacity": 0.35},
+        }[group]
+        with self._nodes_lock:
+            for node in self._boxes[group]:
+                node.remove()
+            self._boxes[group] = [
+                self.server.scene.add_box(
+                    f"/{group}/{index}_{box.name}",
+                    dimensions=2.0 * np.asarray(box.half_extents, float),
+                    position=np.asarray(box.center, float),
+                    wxyz=_yaw_quaternion(box.yaw),
+                    **style,  # type: ignore[arg-type]  # the style dicts hold add_box's keywords
+                )
+                for index, box in enumerate(boxes)
+            ]
+
+    def show_target(self, target: tuple[float, float], tolerance: float) -> None:
+        """Mark the target on the floor with its tolerance circle."""
+        angles = np.linspace(0.0, 2.0 * np.pi, CIRCLE_SEGMENTS + 1)
+        ring = np.stack(
+            [target[0] + tolerance * np.cos(angles), target[1] + tolerance * np.sin(angles)], 1
+        )
+        ring = np.concatenate([ring, np.full((len(ring), 1), 0.003)], 1)
+        segments = np.stack([ring[:-1], ring[1:]], 1)
+        with self._nodes_lock:
+            for node in self._target_nodes:
+                node.remove()
+            self._target_nodes = self._target_markers(target, segments)
+
+    def _target_markers(self, target: tuple[float, float], segments: np.ndarray) -> list:
+        """The nodes of a target: its tolerance circle (`segments` (S, 2, 3)) and its point."""
+        return [
+            self.server.scene.add_line_segments(
+                "/target/circle", segments, TARGET_COLOUR, thickness=0.012
+            ),
+            self.server.scene.add_icosphere(
+                "/target/point", radius=0.02, color=TARGET_COLOUR, position=(*target, 0.02)
+            ),
+        ]
+
+    def clear_landings(self) -> None:
+        """Remove every attempt's marker (a new request starts)."""
+        with self._nodes_lock:
+            for node in reversed(self._landings):  # a label before the marker it hangs from
+                node.remove()
+            self._landings = []
+
+    def show_attempt(self, attempt: Attempt) -> None:
+        """Mark where attempt `attempt.number` ended, coloured by its outcome, with its number.
+
+        The point is the observed landing or stop point; an attempt that observed none (a
+        robot collision, a throw not seen) is marked at its predicted landing point, hollow.
+        """
+        point = attempt.observed or attempt.predicted
+        if point is None:
+            return
+        colour = OUTCOME_COLOURS.get(attempt.outcome, OTHER_OUTCOME_COLOUR)
+        x, y = float(point[0]), float(point[1])
+        z = float(point[2]) if len(point) > 2 else 0.0
+        name = f"/landings/{attempt.number}"
+        with self._nodes_lock:
+            self._landings += self._landing_markers(name, attempt, colour, (x, y, z))
+
+    def _landing_markers(self, name: str, attempt: Attempt, colour, point) -> list:
+        """The nodes of one attempt's marker: a sphere at `point` (x, y, z) m and its number."""
+        x, y, z = point
+        return [
+            self.server.scene.add_icosphere(
+                name,
+                radius=LANDING_MARKER_RADIUS,
+                color=colour,
+                position=(x, y, max(z, LANDING_MARKER_RADIUS)),
+                wireframe=attempt.observed is None,
+            ),
+            self.server.scene.add_label(  # the number only: the page's table has the rest
+                f"{name}/label",
+                str(attempt.number),
+                position=(0.0, 0.0, 0.06),
+                anchor="bottom-center",
+            ),
+        ]
