@@ -79,7 +79,7 @@ class RealityGap:
             states and gripper state are published at 100 Hz, Rethink SDK wiki) plus the few ms
             the fingers take to part. For scale, measured in this stack: the wire-robot smoke
             runs in which the driver released 18 ms late on a loaded host landed 8–10 cm off
-            (README, Real arms).
+            (docs/real_arms.md).
         release_jitter_s: s, standard deviation of that delay. Default 5 ms, an assumption
             (half a 100 Hz cycle).
         velocity_gain_sd: standard deviation of the per-joint relative error of the joint

@@ -88,7 +88,7 @@ WHY_GPN = (
     "not hold it to the repertoire's manifold, and a colliding throw lands elsewhere. Without a "
     "mode-seeking term its diversity decays in training (0.38 m at epoch 25, 0.28 m at 150, "
     "gpn_hil/data/gpn_projection.png); with one it stays at 0.43 m but fewer throws are "
-    "feasible (README, issue #15 section)"
+    "feasible (docs/models.md, issue #15 section)"
 )
 WHY_QD = (
     "this stack's repertoire is a 4-D QD archive (landing x, y × apex height × heading), so the "
@@ -134,8 +134,8 @@ def claims(results: dict) -> list[Claim]:
             f"GPN raw samples fcl-free: {gpn['collision_free_share']:.1%}",
             gpn["collision_free_share"] >= 0.95,
             "the emulated Baxter's URDF collision cylinders are coarse: most random policies "
-            "self-collide (README, the repertoire), so samples a little off the data manifold "
-            "collide; flow matching, closer to the data, has "
+            "self-collide (docs/models.md, the repertoire), so samples a little off the data "
+            "manifold collide; flow matching, closer to the data, has "
             f"{flow['collision_free_share']:.1%}",
         ),
         Claim(
