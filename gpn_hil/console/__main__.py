@@ -27,7 +27,12 @@ def build_parser() -> argparse.ArgumentParser:
             "browser."
         ),
     )
-    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1)")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to serve on (127.0.0.1). The page has no login of its own: served beyond "
+        "this host, whoever reaches it throws and homes as this session's zenoh user",
+    )
     parser.add_argument("--port", type=int, default=8080, help="port to serve on (8080)")
     parser.add_argument(
         "--view-rate", type=float, default=50.0, help="joint-state views drawn per second (50)"

@@ -152,6 +152,7 @@ def local_stack(
     reality_gap: str | bool | Mapping[str, object] | None = None,
     console_port: int | None = None,
     log_dir: Path | None = None,
+    driver_config: Mapping[str, object] | None = None,
 ) -> Iterator[str]:
     """Router, arm driver, tracker and planner on one loopback endpoint.
 
@@ -160,6 +161,9 @@ def local_stack(
 
     `log_dir`: write each process's output (its log at INFO) to `log_dir/<name>.log`: router,
     wire_robot, driver, tracker, planner, console.
+
+    `driver_config`: settings of the backend's config class (the driver's --config file), e.g.
+    {"mode": "VELOCITY", "rate_hz": 500} for the baxter backend.
 
     With a real-arm `backend` (one of `gpn_hil.drivers.BACKENDS` with a wire robot) the driver
     talks to the pybullet Baxter impersonating that robot on its wire protocol
@@ -195,20 +199,20 @@ def local_stack(
     driver_args = [*connect, "-v", "--backend", backend, *(["--fast"] if fast else [])]
     planner_args = [*connect, "-v", *(["--model", model] if model else [])]
     planner_args += [] if refine else ["--no-refine"]
+    settings = dict(driver_config or {})
+    if BACKENDS[backend].wire_robot:
+        # The "robot" here is the pybullet emulation on this same host, whose 100 Hz joint
+        # states a busy machine can hold up for longer than the 0.1 s after which a real arm's
+        # silence is a fault; a wider window keeps the stack from faulting on this host's load.
+        # The fault itself is tested with the robot really falling silent.
+        settings.setdefault("state_timeout_s", EMULATED_ROBOT_STATE_TIMEOUT_S)
+    elif reality_gap not in (None, False):
+        settings["reality_gap"] = reality_gap
     with contextlib.ExitStack() as stack:
-        if BACKENDS[backend].wire_robot:
-            # The "robot" here is the pybullet emulation on this same host, whose 100 Hz joint
-            # states a busy machine can hold up for longer than the 0.1 s after which a real
-            # arm's silence is a fault; a wider window keeps the stack from faulting on this
-            # host's load. The fault itself is tested with the robot really falling silent.
+        if settings:
             folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
             config = folder / f"{backend}.json"
-            config.write_text(json.dumps({"state_timeout_s": EMULATED_ROBOT_STATE_TIMEOUT_S}))
-            driver_args += ["--config", str(config)]
-        elif reality_gap not in (None, False):
-            folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
-            config = folder / f"{backend}.json"
-            config.write_text(json.dumps({"reality_gap": reality_gap}))
+            config.write_text(json.dumps(settings))
             driver_args += ["--config", str(config)]
         if log_dir is not None:
             Path(log_dir).mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,154 @@
+"""Why throws through the Baxter wire backend land farther off than through the in-process
+emulator: the landing error, the release's lateness and the joint velocities at release, per
+command path, on the same targets and seeds.
+
+Each configuration is a whole real-time stack (`local_stack`): the in-process emulator backend,
+and the `baxter` backend (the driver speaks ROS 1 over zenoh to the pybullet Baxter impersonating
+a Baxter, `robot_emulator/wire_robots.py`) in its shipped POSITION mode at 100 Hz and in VELOCITY
+mode at 500 Hz. One throw per target (refined, seed = target index, one attempt); per throw:
+
+- the landing error (the tracker's landing against the target);
+- the release's lateness: when the driver says the gripper opened (ExecutionResult.release_time)
+  against the command's release instant;
+- the joint-velocity error at release: the arm's velocity when the ball left (the emulator's
+  ground truth, differenced around the first flying sample) against the command's, relative.
+
+    python benchmarks/wire_landing_error.py [--configs emulator baxter baxter-velocity]
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+
+import numpy as np
+
+from gpn_hil.hil.operator import Operator
+from gpn_hil.hil.stack import local_stack
+from gpn_hil.interface import messages
+from gpn_hil.interface.bus import open_session
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
+
+TARGETS = [(1.0, -0.8), (1.5, 0.0), (0.8, -1.2), (1.2, -1.0), (0.6, -1.5), (1.8, -0.4)]
+CONFIGS = {
+    "emulator": ("emulator", None),
+    "baxter": ("baxter", None),  # deploy/baxter.json's mode: POSITION at 100 Hz
+    "baxter-velocity": ("baxter", {"mode": "VELOCITY", "rate_hz": 500}),
+}
+
+
+class Recorder:
+    """The throw commands, execution results and ground-truth samples of a session."""
+
+    def __init__(self, session) -> None:
+        self.lock = threading.Lock()
+        self.commands: dict[int, tuple[float, object]] = {}  # throw id → (received, command)
+        self.executions: dict[int, object] = {}
+        self.truth: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # times, arm, phases
+        self.subscribers = [
+            session.declare_subscriber(messages.THROW_KEY, self._on_command),
+            session.declare_subscriber(messages.EXECUTION_KEY, self._on_execution),
+            session.declare_subscriber(messages.GROUND_TRUTH_KEY, self._on_truth),
+        ]
+
+    def _on_command(self, sample) -> None:
+        command = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/ThrowCommand")
+        with self.lock:
+            self.commands[command.throw_id] = (time.time(), command)
+
+    def _on_execution(self, sample) -> None:
+        result = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/ExecutionResult")
+        with self.lock:
+            self.executions[result.throw_id] = result
+
+    def _on_truth(self, sample) -> None:
+        truth = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/BallGroundTruth")
+        arm = np.asarray(truth.arm_positions, float).reshape(-1, 7)
+        with self.lock:
+            self.truth.append((np.asarray(truth.times, float), arm, np.asarray(truth.phases)))
+
+    def velocity_error(self, throw_id: int, after: float) -> float:
+        """|q̇ at release − commanded q̇| / |commanded q̇| for a throw whose command arrived at
+        `after` (wall clock): the first held → flying sample after it is the release."""
+        with self.lock:
+            _, command = self.commands[throw_id]
+            truth = list(self.truth)
+        times = np.concatenate([t for t, _, _ in truth])
+        arm = np.concatenate([a for _, a, _ in truth])
+        phases = np.concatenate([p for _, _, p in truth])
+        order = np.argsort(times, kind="stable")
+        times, arm, phases = times[order], arm[order], phases[order]
+        late = np.flatnonzero((times[1:] > after) & (phases[:-1] == 0) & (phases[1:] == 1))
+        if not len(late):
+            return float("nan")
+        k = late[0] + 1
+        measured = (arm[k + 2] - arm[k - 2]) / (times[k + 2] - times[k - 2])
+        points = command.trajectory.points
+        names = list(command.trajectory.joint_names)
+        order = [names.index(joint) for joint in RIGHT_ARM_JOINTS]  # any order on the wire
+        trajectory = JointTrajectory(
+            np.array([messages.seconds(p.time_from_start) for p in points]),
+            np.array([p.positions for p in points])[:, order],
+            np.array([p.velocities for p in points])[:, order],
+            np.zeros((len(points), 7)),
+            RIGHT_ARM_JOINTS,
+        )
+        _, commanded = trajectory.interpolate(np.array([command.release_time]))
+        return float(np.linalg.norm(measured - commanded[0]) / np.linalg.norm(commanded[0]))
+
+    def close(self) -> None:
+        for subscriber in self.subscribers:
+            subscriber.undeclare()
+
+
+def run(name: str) -> list[tuple[float, float, float]]:
+    """(landing error m, release lateness s, relative velocity error) per target."""
+    backend, config = CONFIGS[name]
+    rows = []
+    with (
+        local_stack(backend=backend, driver_config=config) as endpoint,
+        open_session(connect=[endpoint]) as session,
+    ):
+        recorder, operator = Recorder(session), Operator(session)
+        for seed, target in enumerate(TARGETS):
+            sent = time.time()
+            _, attempts = operator.throw(target, 0.05, 1, seed=seed, timeout_s=120)
+            attempt = attempts[0]
+            wait_until = time.monotonic() + 5.0  # a hang guard: the result came before the answer
+            while attempt.throw_id not in recorder.executions and time.monotonic() < wait_until:
+                time.sleep(0.05)
+            execution = recorder.executions.get(attempt.throw_id)
+            _, command = recorder.commands[attempt.throw_id]
+            late = execution.release_time - command.release_time if execution else np.nan
+            error = attempt.error_m if attempt.error_m is not None else np.nan
+            rows.append((error, late, recorder.velocity_error(attempt.throw_id, sent)))
+        operator.close()
+        recorder.close()
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS))
+    args = parser.parse_args()
+    results = {name: run(name) for name in args.configs}
+    print("landing error cm, release lateness ms, joint-velocity error at release % per target")
+    print("target        " + "".join(f"{name:>26}" for name in results))
+    for k, target in enumerate(TARGETS):
+        cells = "".join(
+            f"{100 * e:9.1f} {1e3 * lag:6.1f} {100 * v:8.0f}  "
+            for e, lag, v in (results[name][k] for name in results)
+        )
+        print(f"({target[0]:+.1f}, {target[1]:+.1f})  {cells}")
+    for name, rows in results.items():
+        error, lag, velocity = (np.nanmean([row[i] for row in rows]) for i in range(3))
+        print(
+            f"{name}: mean landing error {100 * error:.1f} cm, release {1e3 * lag:.1f} ms late, "
+            f"joint velocity off by {100 * velocity:.0f} % at release"
+        )
+
+
+if __name__ == "__main__":
+    main()
