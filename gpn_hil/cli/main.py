@@ -363,6 +363,10 @@ def _up(args: argparse.Namespace) -> int:
         if isinstance(world, str):
             print(f"error: {world}", file=sys.stderr)
             return 2
+        if args.console and not 1 <= args.console_port <= 65535:
+            port = args.console_port
+            print(f"error: --console-port must be 1…65535, got {port}", file=sys.stderr)
+            return 2
         # One folder per bring-up, so a later run never overwrites the logs of an earlier one.
         logs = Path(args.log_dir) / time.strftime("%Y%m%d-%H%M%S")
         with local_stack(

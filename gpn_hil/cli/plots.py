@@ -159,7 +159,7 @@ _OUTCOME_STYLE = {
     AttemptOutcome.HIT: ("tab:green", "o"),
     AttemptOutcome.MISS: ("tab:orange", "X"),
     AttemptOutcome.BALL_BLOCKED: ("tab:purple", "s"),
-    AttemptOutcome.ROBOT_COLLISION: ("tab:red", "P"),
+    AttemptOutcome.ROBOT_COLLISION: ("m", "P"),
 }
 _OTHER_STYLE = ("tab:gray", "d")
 _LABEL_OUTLINE = [patheffects.withStroke(linewidth=3, foreground="white")]

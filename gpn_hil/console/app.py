@@ -14,6 +14,7 @@ results) are drawn from their callbacks, each one a few scene messages.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -43,6 +44,8 @@ logger = logging.getLogger(__name__)
 BALL_LABEL = "ball"
 # How long the console's own request may take, end to end: ten real-time throws take ~60 s.
 REQUEST_TIMEOUT_S = 600.0
+# How many requests' targets and obstacles the console remembers (for a request drawn later).
+KEPT_REQUESTS = 100
 # How long the console waits for the driver to hold a map just put on world/obstacles before it
 # draws the driver's world as it is (the driver refused the map).
 WORLD_WAIT_S = 3.0
@@ -80,6 +83,9 @@ class Console:
         self.server = viser.ViserServer(
             host=host, port=port, label="gpn-hil console", verbose=False
         )
+        if port != 0 and self.server.get_port() != port:  # viser moved on to a free port
+            self.server.stop()
+            raise OSError(f"port {port} is taken (another console?)")
         self.url = f"http://{host}:{self.server.get_port()}"
         self.scene = ConsoleScene(self.server, BaxterModel())
         self.operator = Operator(session, ready_timeout_s=10.0)
@@ -94,6 +100,8 @@ class Console:
         # threads, so only under `_request_lock`.
         self._request_lock = threading.Lock()
         self._request_id: str | None = None
+        self._shown_ended = True  # the request on show has its result (or none is on show)
+        self._requests: dict[str, ThrowRequest] = {}  # the last `KEPT_REQUESTS` seen, by id
         self._attempt_rows: list[str] = []
         self._result_line = ""
         self._throwing = False  # a request of the console's own is under way
@@ -112,8 +120,13 @@ class Console:
         ]
         self._view = threading.Thread(target=self._draw_loop, name="console-view", daemon=True)
         self._view.start()
-        # Maps put before the console started come from the driver (a get on world/obstacles).
-        threading.Thread(target=self._show_placed_world, name="console-world", daemon=True).start()
+        # The world as the driver holds it (a get on world/obstacles): at start, then after each
+        # map put, by one worker that waits only for the newest.
+        self._world_lock = threading.Lock()
+        self._world_changed = threading.Event()
+        self._world_wanted: tuple[ObstacleMap | None] = (None,)
+        self._world = threading.Thread(target=self._world_worker, name="console-world", daemon=True)
+        self._world.start()
 
     # --- the page ---------------------------------------------------------------------------
 
@@ -246,44 +259,65 @@ class Console:
             self._status.content = text
 
     def _on_world_obstacles(self, sample) -> None:
-        """A map was put on world/obstacles: draw what the driver then holds (it may refuse the
-        map: a box on the robot's base, a throw under way, a real arm)."""
+        """A map was put on world/obstacles: the world worker draws what the driver then holds
+        (it may refuse the map: a box on the robot's base, a throw under way, a real arm)."""
         try:
             wanted = ObstacleMap.decode(sample.payload.to_bytes(), messages.OBSTACLES_KEY)
         except ObstacleMapError:
             wanted = None  # refused by the driver too; its world stays as it is
-        threading.Thread(
-            target=self._show_placed_world, args=(wanted,), name="console-world", daemon=True
-        ).start()
+        with self._world_lock:  # only the newest map is waited for
+            self._world_wanted = (wanted,)
+        self._world_changed.set()
 
-    def _show_placed_world(self, wanted: ObstacleMap | None = None) -> None:
-        """Draw the driver's world once it holds `wanted` (None: at once); a map it refused
-        never shows there, so after `WORLD_WAIT_S` its world as it is, unchanged, is drawn."""
-        if wanted is not None:
-            wait_for(lambda: self.operator.world() == wanted, WORLD_WAIT_S, every=0.1)
-        world = self.operator.world()
-        if world is not None:
-            self.scene.show_obstacles("world", world)
+    def _driver_holds(self, world: ObstacleMap) -> bool:
+        return self.operator.world() == world
+
+    def _world_worker(self) -> None:
+        """Draw the driver's world at start, then after each map put: once the driver holds the
+        newest map, or after `WORLD_WAIT_S` (it refused it: its world as it is is drawn)."""
+        wanted: ObstacleMap | None = None
+        while True:
+            if wanted is not None:
+                wait_for(functools.partial(self._driver_holds, wanted), WORLD_WAIT_S, every=0.1)
+            world = self.operator.world()
+            if world is not None:
+                self.scene.show_obstacles("world", world)
+            self._world_changed.wait()
+            if self._stop.is_set():
+                return
+            with self._world_lock:
+                self._world_changed.clear()
+                (wanted,) = self._world_wanted
 
     def _on_request(self, sample) -> None:
         try:
             request = ThrowRequest.decode(sample.payload.to_bytes())
         except RequestError:
             return  # the planner answers it with an error; nothing will be thrown
+        with self._request_lock:
+            self._requests[request.request_id] = request
+            while len(self._requests) > KEPT_REQUESTS:
+                self._requests.pop(next(iter(self._requests)))
         self._show_request(request.request_id)
-        self.scene.show_obstacles("known", request.obstacles or ())
-        self._target.value = request.target  # type: ignore[misc]  # viser's setter, not in its stubs
-        self._tolerance.value = request.tolerance  # type: ignore[misc]
 
     def _show_request(self, request_id: str) -> None:
-        """Start drawing `request_id`: no landings, no inferred regions, an empty table."""
+        """Draw `request_id` from now on (no landings, no inferred regions, an empty table, its
+        target and known obstacles when its request was seen), unless the request on show has
+        not ended: the planner serves requests one after another, so a later one waits its
+        turn and is drawn from its first attempt."""
         with self._request_lock:
-            if request_id == self._request_id:
+            if request_id == self._request_id or not self._shown_ended:
                 return
             self._request_id, self._attempt_rows, self._result_line = request_id, [], ""
+            self._shown_ended = False
+            request = self._requests.get(request_id)
             self._render_attempts()
         self.scene.clear_landings()
         self.scene.show_obstacles("inferred", ())
+        if request is not None:
+            self.scene.show_obstacles("known", request.obstacles or ())
+            self._target.value = request.target  # type: ignore[misc]  # viser's setter, not in its stubs
+            self._tolerance.value = request.tolerance  # type: ignore[misc]
 
     def _render_attempts(self) -> None:
         """The attempts table of the request on show (called under `_request_lock`)."""
@@ -329,6 +363,7 @@ class Console:
         with self._request_lock:
             if result.request_id == self._request_id:
                 self._result_line = result.describe()
+                self._shown_ended = True
                 self._render_attempts()
 
     # --- the view thread --------------------------------------------------------------------
@@ -355,9 +390,13 @@ class Console:
                 self.counters.ball_positions += 1
 
     def close(self) -> None:
-        """Stop drawing, undeclare everything and stop serving the page (the session stays)."""
+        """Cancel the console's own request if one runs (as Ctrl-C on `gpn-hil throw` does),
+        stop drawing, undeclare everything and stop serving the page (the session stays)."""
+        self._cancel_throw()
         self._stop.set()
+        self._world_changed.set()
         self._view.join(timeout=5)
+        self._world.join(timeout=5)
         for subscriber in self._subscribers:
             subscriber.undeclare()
         self.operator.close()

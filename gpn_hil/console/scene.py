@@ -32,15 +32,17 @@ from gpn_hil.motion.obstacles import BoxObstacle, ObstacleMap
 from gpn_hil.robot.baxter import LEFT_ARM_JOINTS, BaxterModel, resolved_urdf_path
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 
-# RGB per outcome, for the landing markers and the legend (the PNGs use the same hues).
+# RGB per outcome, for the landing markers and the legend (the PNGs use the same hues). Each is
+# far in hue from Baxter's red arms and from the ball, so a marker can be told apart on screen
+# (the browser tests count them): a collision is magenta, not red.
 OUTCOME_COLOURS: dict[AttemptOutcome, tuple[int, int, int]] = {
     AttemptOutcome.HIT: (30, 170, 60),
     AttemptOutcome.MISS: (240, 140, 20),
     AttemptOutcome.BALL_BLOCKED: (140, 60, 200),
-    AttemptOutcome.ROBOT_COLLISION: (220, 30, 30),
+    AttemptOutcome.ROBOT_COLLISION: (220, 20, 180),
 }
 OTHER_OUTCOME_COLOUR = (120, 120, 120)
-BALL_COLOUR = (230, 200, 0)
+BALL_COLOUR = (200, 230, 40)  # a tennis ball's yellow-green
 TARGET_COLOUR = (20, 120, 220)
 LANDING_MARKER_RADIUS = 0.045
 # The ball's path keeps at most this many points (about 2 s at the tracker's 240 Hz).
@@ -89,6 +91,9 @@ def _lighten(urdf: yourdfpy.URDF) -> yourdfpy.URDF:
             mesh = trimesh.Trimesh(vertices, triangles, process=False)
         mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=colour)
         urdf.scene.geometry[name] = mesh
+    missing = set(collision_mesh) - set(urdf.scene.geometry)
+    if missing:  # a mesh named otherwise in the scene would be decimated, and tear
+        raise RuntimeError(f"no visual mesh named {sorted(missing)} in {urdf.robot.name}")
     return urdf
 
 

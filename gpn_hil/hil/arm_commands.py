@@ -19,6 +19,7 @@ driver subscribes" then means.
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,15 +124,20 @@ class ArmCommands:
 
     def home(self, timeout_s: float = 30.0) -> ArmCommandOutcome:
         """Put an Empty on robot/right_arm/home and wait until the driver is idle with the arm
-        within `HOME_TOLERANCE_RAD` of the start pose."""
+        within `HOME_TOLERANCE_RAD` of the start pose; `timeout_s` bounds the whole call."""
 
         def heard() -> bool:
             with self._lock:
                 return self._status is not None and self._joints is not None
 
-        if not wait_for(heard, timeout_s):
+        deadline = time.monotonic() + timeout_s  # one budget for the three waits
+
+        def left() -> float:
+            return max(deadline - time.monotonic(), 0.0)
+
+        if not wait_for(heard, left()):
             return ArmCommandOutcome(False, "no arm driver answers on this endpoint")
-        if not wait_until_matched(self._home, timeout=timeout_s):
+        if not wait_until_matched(self._home, timeout=left()):
             return ArmCommandOutcome(False, self._unheard(self._home))
         self._home.put(messages.encode(messages.message_type("std_msgs/msg/Empty")()))
 
@@ -142,7 +148,7 @@ class ArmCommands:
             away = float(np.abs(joints - self._start).max())
             return away < HOME_TOLERANCE_RAD and status.state == DriverState.IDLE
 
-        if wait_for(at_start, timeout_s):
+        if wait_for(at_start, left()):
             return ArmCommandOutcome(True, "the arm is at the start pose")
         return ArmCommandOutcome(False, f"not at the start pose: driver {self._describe()}")
 

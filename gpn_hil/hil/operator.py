@@ -85,17 +85,34 @@ class Operator:
         self._presence = session.liveliness().declare_subscriber(
             messages.PLANNER_ALIVE_KEY, self._on_presence, history=True
         )
+        self._waiting = 0  # calls of `throw` and `clear_evidence` reading `_events` now
         self._subscribers = [
-            session.declare_subscriber(
-                messages.ATTEMPTS_KEY, lambda s: self._events.put(("attempt", s))
-            ),
-            session.declare_subscriber(
-                messages.RESULTS_KEY, lambda s: self._events.put(("result", s))
-            ),
-            session.declare_subscriber(
-                messages.EVIDENCE_KEY, lambda s: self._events.put(("evidence", s))
-            ),
+            session.declare_subscriber(messages.ATTEMPTS_KEY, self._keep("attempt")),
+            session.declare_subscriber(messages.RESULTS_KEY, self._keep("result")),
+            session.declare_subscriber(messages.EVIDENCE_KEY, self._keep("evidence")),
         ]
+
+    def _keep(self, kind: str) -> Callable:
+        """A subscriber callback that queues its samples while someone waits for them (an idle
+        operator, e.g. the console's, keeps nothing of other clients' requests)."""
+
+        def keep(sample) -> None:
+            with self._planners_lock:
+                waiting = self._waiting > 0
+            if waiting:
+                self._events.put((kind, sample))
+
+        return keep
+
+    @contextlib.contextmanager
+    def _reading(self):
+        with self._planners_lock:
+            self._waiting += 1
+        try:
+            yield
+        finally:
+            with self._planners_lock:
+                self._waiting -= 1
 
     def _on_presence(self, sample) -> None:
         import zenoh
@@ -117,16 +134,17 @@ class Operator:
         """Empty the obstacle evidence the planner kept across requests; True once it says it
         has (a request it is serving finishes first), False if no planner listens or answers
         within `timeout_s` (default `ready_timeout_s`)."""
-        timeout_s = self.ready_timeout_s if timeout_s is None else timeout_s
-        deadline = time.monotonic() + timeout_s
-        if not wait_until_matched(self._clear, timeout=timeout_s):
+        with self._reading():  # the replies are queued while this waits
+            timeout_s = self.ready_timeout_s if timeout_s is None else timeout_s
+            deadline = time.monotonic() + timeout_s
+            if not wait_until_matched(self._clear, timeout=timeout_s):
+                return False
+            self._clear.put(ClearEvidence().encode())
+            while time.monotonic() < deadline:
+                message = self._next("", timeout=0.2)
+                if isinstance(message, EvidenceReport) and not message.regions:
+                    return True
             return False
-        self._clear.put(ClearEvidence().encode())
-        while time.monotonic() < deadline:
-            message = self._next("", timeout=0.2)
-            if isinstance(message, EvidenceReport) and not message.regions:
-                return True
-        return False
 
     def place_obstacles(self, obstacles: ObstacleMap) -> None:
         """Set the world's obstacles (the emulator places them; the tracker's cameras see them),
@@ -155,11 +173,17 @@ class Operator:
         try:
             if not wait_for(lambda: statuses, self.ready_timeout_s):
                 raise ConnectionError(f"no arm driver status on {messages.DRIVER_STATUS_KEY}")
-            rejected = statuses[-1].rejected
+            rejected, before = statuses[-1].rejected, statuses[-1].reason
             self._obstacles.put(json.dumps(obstacles.to_dict()).encode())
 
             def refusal() -> str | None:
-                late = [s for s in statuses if s.rejected > rejected and "obstacle map" in s.reason]
+                """The driver's reason for refusing this map, once its status shows one: a new
+                refusal (count up) with a new reason about an obstacle map."""
+                late = [
+                    s
+                    for s in statuses
+                    if s.rejected > rejected and s.reason != before and "obstacle map" in s.reason
+                ]
                 return late[0].reason if late else None
 
             placed = wait_for(
@@ -169,6 +193,8 @@ class Operator:
             )
         finally:
             subscriber.undeclare()
+        if placed and self.world() == obstacles:
+            return
         reason = refusal()
         if reason is not None:
             raise ConnectionError(f"the arm driver refused the obstacle map: {reason}")
@@ -212,91 +238,102 @@ class Operator:
             RequestError: the request is outside the schema (`ThrowRequest.checked`), before
                 anything is sent.
         """
-        x, y = np.asarray(target, float)
-        request = ThrowRequest(
-            uuid.uuid4().hex[:12],
-            (float(x), float(y)),
-            tolerance,
-            max_attempts,
-            known_obstacles,
-            adapt,
-            seed,
-            keep_evidence,
-        ).checked()
-        deadline = time.monotonic() + timeout_s
-        attempts: list[Attempt] = []
-        self.evidence = None
+        with self._reading():  # the replies are queued while this waits
+            x, y = np.asarray(target, float)
+            request = ThrowRequest(
+                uuid.uuid4().hex[:12],
+                (float(x), float(y)),
+                tolerance,
+                max_attempts,
+                known_obstacles,
+                adapt,
+                seed,
+                keep_evidence,
+            ).checked()
+            deadline = time.monotonic() + timeout_s
+            attempts: list[Attempt] = []
+            self.evidence = None
 
-        def evidence(report: EvidenceReport) -> None:
-            if self.evidence is None or report.attempt >= self.evidence.attempt:
-                self.evidence = report
-            on_evidence(report)
+            def evidence(report: EvidenceReport) -> None:
+                if self.evidence is None or report.attempt >= self.evidence.attempt:
+                    self.evidence = report
+                on_evidence(report)
 
-        if not wait_until_matched(self._requests, timeout=min(self.ready_timeout_s, timeout_s)):
-            reason = (
-                f"no planner subscribes to {messages.REQUESTS_KEY} after "
-                f"{min(self.ready_timeout_s, timeout_s):.0f} s (is gpn-hil-planner up?)"
-            )
-            return RequestResult(request.request_id, RequestStatus.ERROR, reason=reason), attempts
-        self._requests.put(request.encode())
-        on_sent(request)
-        result: RequestResult | None = None
-        seen_planner = self.planners > 0
+            if not wait_until_matched(self._requests, timeout=min(self.ready_timeout_s, timeout_s)):
+                reason = (
+                    f"no planner subscribes to {messages.REQUESTS_KEY} after "
+                    f"{min(self.ready_timeout_s, timeout_s):.0f} s (is gpn-hil-planner up?)"
+                )
+                return RequestResult(
+                    request.request_id, RequestStatus.ERROR, reason=reason
+                ), attempts
+            self._requests.put(request.encode())
+            on_sent(request)
+            result: RequestResult | None = None
+            seen_planner = self.planners > 0
 
-        def follow(timeout: float) -> RequestResult | None:
-            """Hand the next message on to its callback; the result, when it is the result."""
-            message = self._next(request.request_id, timeout)
-            if isinstance(message, Attempt):
-                attempts.append(message)
-                on_attempt(message)
-            elif isinstance(message, EvidenceReport):
-                evidence(message)
-            elif message is not None:
-                return message
-            return None
+            def follow(timeout: float) -> RequestResult | None:
+                """Hand the next message on to its callback; the result, when it is the result."""
+                message = self._next(request.request_id, timeout)
+                if isinstance(message, Attempt):
+                    attempts.append(message)
+                    on_attempt(message)
+                elif isinstance(message, EvidenceReport):
+                    evidence(message)
+                elif message is not None:
+                    return message
+                return None
 
-        try:
-            while result is None and time.monotonic() < deadline:
-                result = follow(0.2)
-                seen_planner = seen_planner or self.planners > 0
-                if result is None and seen_planner and self.planners == 0:
-                    reason = (
-                        "the planner went away mid-request (its liveliness token "
-                        f"{messages.PLANNER_ALIVE_KEY} is gone: stopped, or cut off)"
+            try:
+                while result is None and time.monotonic() < deadline:
+                    result = follow(0.2)
+                    seen_planner = seen_planner or self.planners > 0
+                    if result is None and seen_planner and self.planners == 0:
+                        reason = (
+                            "the planner went away mid-request (its liveliness token "
+                            f"{messages.PLANNER_ALIVE_KEY} is gone: stopped, or cut off)"
+                        )
+                        result = RequestResult(
+                            request.request_id, RequestStatus.ERROR, reason=reason
+                        )
+            except KeyboardInterrupt:
+                logger.warning("Ctrl-C: cancelling request %s", request.request_id)
+                self.cancel(request.request_id)
+                deadline = time.monotonic() + CANCEL_WAIT_S
+                while result is None and time.monotonic() < deadline:
+                    result = follow(0.2)
+                if result is None:
+                    reason = f"cancelled; the planner did not confirm within {CANCEL_WAIT_S:.0f} s"
+                    result = RequestResult(
+                        request.request_id, RequestStatus.CANCELLED, reason=reason
                     )
-                    result = RequestResult(request.request_id, RequestStatus.ERROR, reason=reason)
-        except KeyboardInterrupt:
-            logger.warning("Ctrl-C: cancelling request %s", request.request_id)
-            self.cancel(request.request_id)
-            deadline = time.monotonic() + CANCEL_WAIT_S
-            while result is None and time.monotonic() < deadline:
-                result = follow(0.2)
             if result is None:
-                reason = f"cancelled; the planner did not confirm within {CANCEL_WAIT_S:.0f} s"
-                result = RequestResult(request.request_id, RequestStatus.CANCELLED, reason=reason)
-        if result is None:
-            reason = f"no result from a planner within {timeout_s:.0f} s (is gpn-hil-planner up?)"
-            return RequestResult(request.request_id, RequestStatus.ERROR, reason=reason), attempts
-        # The planner puts each attempt before the result, and they arrive in that order, but
-        # on two keys: their callbacks run on separate threads (zenoh-python's default), so the
-        # result can overtake the last attempts here. Those have arrived; collect them (the
-        # time is a hang guard, in case one was lost). The same for the evidence after the
-        # last attempt, sent before it, for a shorter while.
-        late = time.monotonic() + 30.0
-        evidence_late = time.monotonic() + EVIDENCE_WAIT_S
+                reason = (
+                    f"no result from a planner within {timeout_s:.0f} s (is gpn-hil-planner up?)"
+                )
+                return RequestResult(
+                    request.request_id, RequestStatus.ERROR, reason=reason
+                ), attempts
+            # The planner puts each attempt before the result, and they arrive in that order, but
+            # on two keys: their callbacks run on separate threads (zenoh-python's default), so the
+            # result can overtake the last attempts here. Those have arrived; collect them (the
+            # time is a hang guard, in case one was lost). The same for the evidence after the
+            # last attempt, sent before it, for a shorter while.
+            late = time.monotonic() + 30.0
+            evidence_late = time.monotonic() + EVIDENCE_WAIT_S
 
-        made = result.attempts
+            made = result.attempts
 
-        def waiting() -> bool:
-            if len(attempts) < made:
-                return time.monotonic() < late
-            behind = self.evidence is None or self.evidence.attempt < made
-            return made > 0 and behind and time.monotonic() < evidence_late
+            def waiting() -> bool:
+                if len(attempts) < made:
+                    return time.monotonic() < late
+                behind = self.evidence is None or self.evidence.attempt < made
+                return made > 0 and behind and time.monotonic() < evidence_late
 
-        while waiting():
-            follow(0.1)  # a second result for this id cannot come: the planner sends one
-        attempts.sort(key=lambda a: a.number)
-        return result, attempts
+            while waiting():
+                follow(0.1)  # a second result for this id cannot come: the planner sends one
+            attempts.sort(key=lambda a: a.number)
+            return result, attempts
 
     def _next(
         self, request_id: str, timeout: float

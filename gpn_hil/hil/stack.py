@@ -100,11 +100,15 @@ def running(
 
         def pump() -> None:
             assert process.stdout is not None  # stdout=PIPE
+            writing = sink is not None
             for line in process.stdout:
                 line = line.rstrip("\n")
                 daemon.log.append(line)
-                if sink is not None:
-                    sink.write(line + "\n")
+                if writing and sink is not None:
+                    try:
+                        sink.write(line + "\n")
+                    except OSError:  # the disk is full: stop writing, go on reading the pipe
+                        writing = False
                 if echo and "build time" not in line:
                     print(f"[{module}] {line}", flush=True)
                 if ready in line:
@@ -159,8 +163,8 @@ def local_stack(
     `console_port`: also serve the operator console (`python -m gpn_hil.console`) on
     http://127.0.0.1:console_port, started last, once the stack serves.
 
-    `log_dir`: write each process's output (its log at INFO) to `log_dir/<name>.log`: router,
-    wire_robot, driver, tracker, planner, console.
+    `log_dir`: write each process's output to `log_dir/<name>.log`: router (it prints only
+    that it serves), wire_robot, driver, tracker, planner, console (their logs at INFO).
 
     `driver_config`: settings of the backend's config class (the driver's --config file), e.g.
     {"mode": "VELOCITY", "rate_hz": 500} for the baxter backend.
@@ -223,7 +227,7 @@ def local_stack(
 
         start("router", "gpn_hil.interface.router", "--listen", endpoint)
         if BACKENDS[backend].wire_robot:
-            start("wire_robot", "robot_emulator.wire_robots", "--robot", backend, *connect)
+            start("wire_robot", "robot_emulator.wire_robots", "--robot", backend, *connect, "-v")
         start("driver", "gpn_hil.drivers.daemon", *driver_args)
         start("tracker", "tracking.daemon", *connect, "-v")
         start("planner", "gpn_hil.hil.planner_daemon", *planner_args)
