@@ -172,9 +172,12 @@ def test_a_daemon_behind_a_cut_link_is_gone_within_its_lease():
         if sample.kind == zenoh.SampleKind.DELETE:
             gone.setdefault(str(sample.key_expr), time.monotonic())
 
+    # The router listens before the proxies bind: they take ports from the OS (port 0), which
+    # may hand out the one `free_port` has just released (seen in CI: "Address already in use").
+    router = open_session(listen=[f"tcp/127.0.0.1:{port}"])
     short_link, default_link = SilentLink(port), SilentLink(port)
     with (
-        open_session(listen=[f"tcp/127.0.0.1:{port}"]),
+        router,
         open_session(connect=[short_link.endpoint], lease_s=DAEMON_LEASE_S) as daemon,
         open_session(connect=[default_link.endpoint]) as other,
         open_session(connect=[f"tcp/127.0.0.1:{port}"]) as client,
