@@ -17,16 +17,15 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
+from hil_latency import request_latencies, targets  # this folder's: the same measurement
 
 from gpn_hil.console import headless
 from gpn_hil.console.app import Console
 from gpn_hil.hil.operator import Operator
 from gpn_hil.hil.stack import free_port, local_stack, wait_for
-from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
 
 
@@ -62,31 +61,6 @@ def follow_rate(endpoint: str, throws: int) -> dict[str, float]:
     return {"seconds": elapsed, "poses_drawn_hz": drawn / elapsed}
 
 
-def request_latencies(endpoint: str, count: int, seed: int) -> list[float]:
-    with np.load("gpn_hil/data/repertoire.npz") as data:
-        landing = data["landing"]
-    landing = landing[np.isfinite(landing).all(axis=1)]
-    picks = landing[np.random.default_rng(seed).choice(len(landing), count, replace=False)]
-    received: list[float] = []
-    results: list[int] = []
-    latencies = []
-    with open_session(connect=[endpoint]) as session:
-        session.declare_subscriber(messages.THROW_KEY, lambda s: received.append(time.monotonic()))
-        session.declare_subscriber(messages.RESULTS_KEY, lambda s: results.append(1))
-        time.sleep(1.0)  # the subscribers reach the router (a benchmark, not a test)
-        for k, target in enumerate(picks):
-            received.clear()
-            results.clear()
-            request = {"version": 1, "request_id": f"c{seed}-{k}", "target": target.tolist()}
-            request.update({"max_attempts": 1, "seed": k})
-            sent = time.monotonic()
-            session.put(messages.REQUESTS_KEY, json.dumps(request).encode())
-            wait_for(lambda: results, 30)
-            if received:
-                latencies.append(received[0] - sent)
-    return latencies
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--requests", type=int, default=30, help="requests per block (30)")
@@ -115,7 +89,8 @@ def main() -> None:
                 try:
                     if driver is not None:
                         driver.get(f"http://127.0.0.1:{console_port}")
-                    latencies[kind] += request_latencies(endpoint, args.requests, 10 * block)
+                    picks = targets(args.requests, 10 * block)
+                    latencies[kind] += list(request_latencies(endpoint, picks))
                 finally:
                     if driver is not None:
                         driver.quit()

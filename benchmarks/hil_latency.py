@@ -35,14 +35,21 @@ def targets(count: int, seed: int) -> np.ndarray:
 
 
 def request_latency(count: int) -> np.ndarray:
+    with local_stack(fast=True) as endpoint:
+        return request_latencies(endpoint, targets(count, 1))
+
+
+def request_latencies(endpoint: str, picks: np.ndarray) -> np.ndarray:
+    """s from putting a one-attempt request for each target of `picks` (N, 2) to receiving the
+    planner's ThrowCommand, on the stack at `endpoint` (also used by console_speed.py)."""
     received: list[float] = []
     latencies = []
-    with local_stack(fast=True) as endpoint, open_session(connect=[endpoint]) as session:
+    with open_session(connect=[endpoint]) as session:
         session.declare_subscriber(messages.THROW_KEY, lambda s: received.append(time.monotonic()))
         results = []
         session.declare_subscriber(messages.RESULTS_KEY, lambda s: results.append(1))
         time.sleep(1.0)
-        for k, target in enumerate(targets(count, 1)):
+        for k, target in enumerate(picks):
             received.clear()
             results.clear()
             request = {

@@ -87,11 +87,6 @@ def run_demo(out: Path, fast: bool = False, model: str | None = None, seed: int 
         return 1
     print("\noutcome:")
     for number, name, result, path in outcomes:
-        verdict = (
-            f"hit on attempt {result.hit_attempt}"
-            if result.status == RequestStatus.HIT
-            else f"{result.status}: {result.reason}"
-        )
-        print(f"  target {number} ({name}): {verdict}  [{path}]")
+        print(f"  target {number} ({name}): {result.describe()}  [{path}]")
     print(f"demo took {time.monotonic() - start:.0f} s")
     return 0 if all(r.status == RequestStatus.HIT for _, _, r, _ in outcomes) else 1

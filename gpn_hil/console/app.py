@@ -124,7 +124,7 @@ class Console:
         # map put, by one worker that waits only for the newest.
         self._world_lock = threading.Lock()
         self._world_changed = threading.Event()
-        self._world_wanted: tuple[ObstacleMap | None] = (None,)
+        self._world_wanted: ObstacleMap | None = None  # the newest map put
         self._world = threading.Thread(target=self._world_worker, name="console-world", daemon=True)
         self._world.start()
 
@@ -266,7 +266,7 @@ class Console:
         except ObstacleMapError:
             wanted = None  # refused by the driver too; its world stays as it is
         with self._world_lock:  # only the newest map is waited for
-            self._world_wanted = (wanted,)
+            self._world_wanted = wanted
         self._world_changed.set()
 
     def _driver_holds(self, world: ObstacleMap) -> bool:
@@ -287,7 +287,7 @@ class Console:
                 return
             with self._world_lock:
                 self._world_changed.clear()
-                (wanted,) = self._world_wanted
+                wanted = self._world_wanted
 
     def _on_request(self, sample) -> None:
         try:
