@@ -15,7 +15,7 @@ leaves the robot's own body to python-fcl). Per model, the share of samples that
 This is what the experiments' "why it differs" lines measure for the raw protocol.
 
     python benchmarks/gpn_feasibility.py [--checkpoint gpn_hil/data/gpn_projection.pt ...]
-        [--project] [--refine] [--seed 0]
+        [--project] [--refine] [--seed 0] [--sample-steps 8]
 """
 
 from __future__ import annotations
@@ -57,6 +57,11 @@ def main() -> None:
     parser.add_argument("--project", action="store_true", help="landing projection on for all")
     parser.add_argument("--refine", action="store_true", help="refine onto the target first")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--sample-steps",
+        type=int,
+        help="a flow model's integration steps per sample (default: the checkpoint's)",
+    )
     args = parser.parse_args()
     model = BaxterModel()
     forward, retimer, checker = ForwardModel(model), ThrowRetimer(model), CollisionChecker(model)
@@ -65,7 +70,9 @@ def main() -> None:
         targets = target_grid(data["landing"], 5)
     goal = np.repeat(targets, PER_TARGET, axis=0)
     for path in args.checkpoint:
-        sampler = load_sampler(path, project=True if args.project else None)
+        sampler = load_sampler(
+            path, project=True if args.project else None, sample_steps=args.sample_steps
+        )
         drawn = sampler.sample(targets, PER_TARGET, seed=args.seed).policies
         if args.refine:
             per_target = zip(drawn, targets, strict=True)

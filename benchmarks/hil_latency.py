@@ -9,14 +9,26 @@ Real daemons on loopback zenoh (`gpn_hil.hil.stack.local_stack`):
 3. release → landing event: from the ball leaving the gripper (emulator clock = wall clock in
    real time) to the tracker's final event arriving, over `--throws` real-time throws.
 
-    python benchmarks/hil_latency.py [--requests 40] [--throws 8]
+Then the planner's share of (1), in this process with the daemon's own planner and sampler
+on the same targets: sampling, refining (target: both ≤ 10 ms median) and ruckig + fcl.
+
+With `--against TREE` (another checkout, e.g. `git worktree add /tmp/landed c181a2d`, the code
+before issue #15), (1) runs in alternating rounds on this tree's stack and on TREE's (this
+script run with TREE first on the path), so both see the same machine load, and the ratio of
+their p50 and p99 is printed (issue #15's target: p99 ≤ 0.5× the landed code's).
+
+    python benchmarks/hil_latency.py [--requests 40] [--throws 8] [--against TREE --rounds 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -108,17 +120,95 @@ def realtime_session(count: int) -> tuple[np.ndarray, np.ndarray]:
     return np.diff(np.array(states)), np.array(delays)
 
 
+def latency_on(tree: Path, count: int) -> np.ndarray:
+    """s, (1) measured on the stack of the checkout at `tree` (this script, its code first)."""
+    environment = {**os.environ, "PYTHONPATH": str(tree)}
+    command = [sys.executable, str(Path(__file__).resolve()), "--requests", str(count)]
+    result = subprocess.run(
+        [*command, "--latencies-only"], cwd=tree, env=environment, capture_output=True, text=True
+    )
+    if result.returncode != 0:
+        raise SystemExit(f"the stack at {tree} failed:\n{result.stderr[-2000:]}")
+    return np.array(json.loads(result.stdout.splitlines()[-1]))
+
+
+def planning_share(picks: np.ndarray, request_p50_ms: float) -> None:
+    """Print where the daemon's planner spends a first attempt on each of (N, 2) `picks`."""
+    import torch
+
+    from gpn_hil.hil.planner_daemon import load_live_sampler
+    from gpn_hil.interface.requests import AttemptOutcome
+    from gpn_hil.planning.planner import CandidatePlanner, Plan, RetryLoop
+    from gpn_hil.robot.baxter import BaxterModel
+
+    torch.set_num_threads(1)  # as the daemon
+    planner = CandidatePlanner(load_live_sampler(str(shipped.FLOW)), BaxterModel())
+    plans: list[Plan] = []
+
+    def execute(number: int, plan: Plan):
+        plans.append(plan)
+        return 0, AttemptOutcome.MISS, plan.predicted, ""
+
+    for k, target in enumerate(picks):  # seeded as the requests were
+        RetryLoop(planner, execute, target, 0.1, 1, seed=k).run()
+    ms = {
+        part: 1e3 * np.array([getattr(plan.times, part) for plan in plans])
+        for part in ("sampling", "refining", "checking")
+    }
+    first = ms["sampling"] + ms["refining"]
+    print(
+        f"planning ({len(plans)} first attempts, this process, the daemon's planner): sampling "
+        f"{np.median(ms['sampling']):.1f} ms, refining {np.median(ms['refining']):.1f} ms, "
+        f"ruckig + fcl {np.median(ms['checking']):.1f} ms (medians); sampling + refining "
+        f"{np.median(first):.1f} ms median (target ≤ 10 ms), p99 {np.percentile(first, 99):.1f} "
+        f"ms, {100 * np.median(first) / request_p50_ms:.0f} % of request → first trajectory p50"
+    )
+
+
+def describe(latency_ms: np.ndarray) -> str:
+    return (
+        f"p50 {np.percentile(latency_ms, 50):.1f} ms, p99 {np.percentile(latency_ms, 99):.1f} ms, "
+        f"max {latency_ms.max():.1f} ms"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--requests", type=int, default=40)
+    parser.add_argument("--requests", type=int, default=40, help="requests per tree and round")
     parser.add_argument("--throws", type=int, default=8)
-    args = parser.parse_args()
-    latency = request_latency(args.requests) * 1e3
-    print(
-        f"request → first trajectory ({len(latency)} requests, 64 candidates): p50 "
-        f"{np.percentile(latency, 50):.1f} ms, p99 {np.percentile(latency, 99):.1f} ms, max "
-        f"{latency.max():.1f} ms; target p99 ≤ 50 ms"
+    parser.add_argument(
+        "--against", type=Path, help="another checkout to measure (1) on, side by side"
     )
+    parser.add_argument("--rounds", type=int, default=2, help="alternations with --against")
+    parser.add_argument(
+        "--latencies-only", action="store_true", help="print (1)'s latencies as JSON and stop"
+    )
+    args = parser.parse_args()
+    if args.latencies_only:
+        print(json.dumps(request_latency(args.requests).tolist()))
+        return
+    here = Path(__file__).resolve().parents[1]
+    mine: list[np.ndarray] = []
+    theirs: list[np.ndarray] = []
+    for _ in range(args.rounds if args.against else 1):
+        mine.append(
+            latency_on(here, args.requests) if args.against else request_latency(args.requests)
+        )
+        if args.against:
+            theirs.append(latency_on(args.against.resolve(), args.requests))
+    latency = np.concatenate(mine) * 1e3
+    print(
+        f"request → first trajectory ({len(latency)} requests, 64 candidates): "
+        f"{describe(latency)}; target p99 ≤ 50 ms"
+    )
+    if args.against:
+        other = np.concatenate(theirs) * 1e3
+        ratio = [np.percentile(latency, q) / np.percentile(other, q) for q in (50, 99)]
+        print(
+            f"  {args.against} ({len(other)} requests, alternating rounds): {describe(other)}; "
+            f"ratio p50 {ratio[0]:.2f}, p99 {ratio[1]:.2f} (target p99 ≤ 0.5)"
+        )
+    planning_share(targets(args.requests, 1), float(np.percentile(latency, 50)))
     gaps, delays = realtime_session(args.throws)
     gaps_ms = gaps * 1e3
     print(

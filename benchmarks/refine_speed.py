@@ -6,15 +6,16 @@ after refinement ≤ 1 cm for candidates that start within 0.5 m. The refiner is
 planner's (the robot's own body left to python-fcl); `--with-body` times the experiments' GPN+R
 refiner, which also steers off the torso and the pedestal.
 
-For ≥ 50 targets drawn from the shipped repertoire's landings, and each shipped model (flow, with
-and without the landing projection, the paper-schedule GPN and the GPN trained through the
-projection): the time to sample 64 candidates for the target and to refine them, with no obstacles,
-with a wall between robot and target (`wall_between`, the paper's IV.D) and with a 10 %
-occlusion map (IV.C, the target's cell left free), and the landing error by the numpy forward
-model before and after. Then, for some of the targets, one `CandidatePlanner.plan` call with
-and without refinement in the same run (no obstacles, and the wall known): its time, the share
-refinement takes, the chosen throw's predicted error and how many candidates ruckig or fcl
-refused. Last, the Jacobian of 64 landings by each method considered.
+For ≥ 50 targets drawn from the shipped repertoire's landings, and each shipped model (flow,
+with and without the landing projection and with the live planner's fewer integration steps, the
+paper-schedule GPN and the GPN trained through the projection): the time to sample 64 candidates
+for the target and to refine them, with no obstacles, with a wall between robot and target
+(`wall_between`, the paper's IV.D) and with a 10 % occlusion map (IV.C, the target's cell left
+free), and the landing error by the numpy forward model before and after. Then, for some of the
+targets, one `CandidatePlanner.plan` call with and without refinement in the same run (no
+obstacles, and the wall known): its time, the share refinement takes, the chosen throw's
+predicted error and how many candidates ruckig or fcl refused. Last, the Jacobian of 64 landings
+by each method considered.
 
 Times are wall-clock; where other processes share the cores, the CPU time of this process
 (also printed) is the cost without the waiting. Torch runs on `--threads` CPU threads (1 by
@@ -36,6 +37,7 @@ import numpy as np
 import torch
 
 from gpn_hil import shipped
+from gpn_hil.hil.planner_daemon import LIVE_FLOW_STEPS
 from gpn_hil.learning.generative import load_sampler
 from gpn_hil.motion.obstacles import (
     BoxObstacle,
@@ -230,13 +232,14 @@ def main() -> None:
     )
     drawn: list[np.ndarray] = []
     models = (
-        ("flow", shipped.FLOW, False),
-        ("flow + projection", shipped.FLOW, True),
-        ("GPN, paper schedule", shipped.GPN, False),
-        ("GPN through the projection", shipped.GPN_PROJECTION, True),
+        ("flow", shipped.FLOW, False, None),
+        (f"flow, {LIVE_FLOW_STEPS} steps (the live planner)", shipped.FLOW, False, LIVE_FLOW_STEPS),
+        ("flow + projection", shipped.FLOW, True, None),
+        ("GPN, paper schedule", shipped.GPN, False, None),
+        ("GPN through the projection", shipped.GPN_PROJECTION, True, None),
     )
-    for name, path, project in models:
-        sampler = load_sampler(path, project=project)
+    for name, path, project, steps in models:
+        sampler = load_sampler(path, project=project, sample_steps=steps)
         sampler.sample(targets[0], CANDIDATES, seed=0)  # warm-up
         sampling, sampling_cpu, drawn = [], [], []
         for k, target in enumerate(targets):

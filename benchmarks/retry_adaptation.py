@@ -31,8 +31,8 @@ import numpy as np
 from tqdm import tqdm
 
 from gpn_hil import shipped
+from gpn_hil.hil.planner_daemon import load_live_sampler
 from gpn_hil.interface.requests import AttemptOutcome
-from gpn_hil.learning.generative import load_sampler
 from gpn_hil.motion.obstacles import wall_between
 from gpn_hil.planning.planner import CandidatePlanner, LandingCorrection, RetryLoop
 from gpn_hil.robot.baxter import BaxterModel
@@ -63,7 +63,7 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     args = parser.parse_args()
     model = BaxterModel()
-    sampler = load_sampler(args.model)
+    sampler = load_live_sampler(args.model)  # as the planner daemon samples
     modes = {"refine": (True,), "sampled": (False,), "both": (True, False)}[args.planner]
     planners = {refine: CandidatePlanner(sampler, model, refine=refine) for refine in modes}
     with np.load(shipped.REPERTOIRE) as data:

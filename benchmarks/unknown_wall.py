@@ -31,10 +31,9 @@ import torch
 
 from gpn_hil import shipped
 from gpn_hil.cli.demo import WALL
-from gpn_hil.hil.planner_daemon import COMMAND_PERIOD
+from gpn_hil.hil.planner_daemon import COMMAND_PERIOD, load_live_sampler
 from gpn_hil.interface.landing import LandingOutcome
 from gpn_hil.interface.requests import AttemptOutcome
-from gpn_hil.learning.generative import load_sampler
 from gpn_hil.planning.planner import CandidatePlanner, ExecutionDetail, Plan, RetryLoop
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.robot.kinematics import ArmKinematics
@@ -56,7 +55,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = BaxterModel()
-    sampler = load_sampler(args.model)
+    sampler = load_live_sampler(args.model)  # as the planner daemon samples
     kinematics = ArmKinematics(model)
     throws = 0
     with BaxterEmulator(model=model) as emulator, EmulatedMocap(model, obstacles=(WALL,)) as rig:

@@ -92,6 +92,16 @@ logger = logging.getLogger(__name__)
 # landing by 0.07 mm median, 0.18 mm max (20 repertoire throws), and cuts the message from
 # 190 kB to 44 kB and its encoding from 10 ms to 2 ms.
 COMMAND_PERIOD = 0.005
+# A flow model's integration steps per sample in the live planner, against the shipped
+# checkpoint's 16: sampling 64 candidates takes 2.2 ms instead of 10.6 (8 steps: 4.4), which
+# issue #15's request latency needs. Refined, the candidates are as good: retimed, fcl-free and
+# on target 86.0 % and 87.2 % of them at seeds 0 and 1 against 86.0 % and 86.4 % at 16 steps,
+# diversity 0.282 m against 0.275 m (python benchmarks/gpn_feasibility.py --refine
+# --sample-steps 4 --seed S). Behind the demo's unknown wall a hit took a mean 1.75 attempts
+# over 60 seeds against 1.57 at 16 steps, median 1 and at most 4 either way (python
+# benchmarks/unknown_wall.py --seeds 60 --planners refined, the steps set in the script): a
+# difference within the noise of 60 seeds (about 0.15 attempts), but the one cost seen.
+LIVE_FLOW_STEPS = 4
 
 
 class PlannerDaemon:
@@ -150,6 +160,13 @@ class PlannerDaemon:
         ]
         self._alive = session.liveliness().declare_token(messages.PLANNER_ALIVE_KEY)
 
+    def warm_up(self) -> None:
+        """Plan once for a target in the model's area, and forget it: a fresh process's first
+        plan paid one-off costs (torch's first calls, the fcl checker) and took 41–48 ms where
+        the next took 15–20 (benchmarks/hil_latency.py), so the operator's first request did."""
+        target = self.sampler.area.central_point()
+        self.planner.plan(target, target, rng=np.random.default_rng(0))
+
     # -- what the others say ------------------------------------------------------------------
 
     @staticmethod
@@ -190,6 +207,16 @@ class PlannerDaemon:
         """Send a plan through the arm client and judge it (see `RetryLoop.execute`)."""
         self._throw_id += 1
         throw_id = self._throw_id
+        times = plan.times
+        logger.info(
+            "attempt %d planned: sampling %.1f ms, refining %.1f ms, ruckig and fcl %.1f ms "
+            "(%d candidates refused)",
+            number,
+            1e3 * times.sampling,
+            1e3 * times.refining,
+            1e3 * times.checking,
+            plan.refused,
+        )
         sent = dataclasses.replace(plan.throw, period=COMMAND_PERIOD)
         if self._abort.is_set():  # cancelled while this attempt was being planned
             reason = "cancelled by the operator before the throw was sent"
@@ -364,6 +391,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--candidates", type=int, default=64, help="samples per round (64)")
     parser.add_argument(
+        "--sample-steps",
+        type=int,
+        default=None,
+        help=f"a flow model's integration steps per sample (default {LIVE_FLOW_STEPS}: refined, as "
+        "good as the checkpoint's 16 in a quarter of the time; not for other models)",
+    )
+    parser.add_argument(
         "--refine",
         action=argparse.BooleanOptionalAction,
         default=True,
@@ -376,6 +410,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def load_live_sampler(path: str, sample_steps: int | None = None) -> PolicySampler:
+    """The planner's sampler for the checkpoint at `path`: a flow model integrates
+    `sample_steps` steps per sample (None: `LIVE_FLOW_STEPS`), any other takes none.
+
+    Raises:
+        CheckpointError: see `load_checkpoint`.
+        ValueError: `sample_steps` for a model that is not a flow, or below 1.
+    """
+    from gpn_hil.learning.generative import load_sampler
+    from gpn_hil.learning.generative.flow import FlowSampler
+
+    sampler = load_sampler(path, sample_steps=sample_steps)
+    if sample_steps is None and isinstance(sampler, FlowSampler):
+        sampler.sample_steps = LIVE_FLOW_STEPS
+    return sampler
+
+
 def another_planner_is_live(session: zenoh.Session) -> bool:
     """Whether another planner's liveliness token (`messages.PLANNER_ALIVE_KEY`) is live where
     `session` is connected: a liveliness query, answered from what the router knows. Two
@@ -386,7 +437,6 @@ def another_planner_is_live(session: zenoh.Session) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `gpn-hil-planner`."""
-    from gpn_hil.learning.generative import load_sampler
     from gpn_hil.learning.generative.base import CheckpointError
 
     args = build_parser().parse_args(argv)
@@ -395,8 +445,8 @@ def main(argv: list[str] | None = None) -> int:
     # torch's spinning worker threads took 50 ms (GPN) to 1.5 s (flow) against 0.9 ms on one.
     torch.set_num_threads(1)
     try:
-        sampler = load_sampler(args.model)
-    except CheckpointError as exc:
+        sampler = load_live_sampler(args.model, args.sample_steps)
+    except (CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     stop = stop_on_signals()
@@ -409,6 +459,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             return 2
         daemon = PlannerDaemon(session, sampler, args.candidates, refine=args.refine)
+        daemon.warm_up()
         print(f"gpn-hil-planner ({sampler.meta['model']}): ready", flush=True)
         while not stop.is_set():
             try:

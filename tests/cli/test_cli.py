@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from gpn_hil import shipped
+
 
 def _run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
@@ -47,6 +49,19 @@ def test_the_planner_refines_unless_told_not_to() -> None:
     assert "--refine, --no-refine" in planner_parser().format_help()
 
 
+def test_the_planner_integrates_a_flow_model_in_fewer_steps(capsys) -> None:
+    from gpn_hil.hil.planner_daemon import LIVE_FLOW_STEPS, load_live_sampler, main
+
+    assert load_live_sampler(str(shipped.FLOW)).sample_steps == LIVE_FLOW_STEPS < 16
+    assert load_live_sampler(str(shipped.FLOW), 16).sample_steps == 16
+    assert not hasattr(load_live_sampler(str(shipped.GPN)), "sample_steps")
+    # Refused before the planner joins a bus (no endpoint is reachable from here).
+    assert main(["--model", str(shipped.GPN), "--sample-steps", "4"]) == 2
+    assert "sample_steps is for flow models only" in capsys.readouterr().err
+    assert main(["--sample-steps", "0"]) == 2
+    assert "at least 1" in capsys.readouterr().err
+
+
 def test_experiments_leave_the_committed_report_alone_by_default() -> None:
     from gpn_hil.cli import build_parser
 
@@ -75,10 +90,13 @@ def test_a_partial_run_refuses_to_write_the_committed_report(
 
 @pytest.mark.stack
 def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
-    result = _run("demo", "--fast", "--out", str(tmp_path))
+    # Seed 1: the first throws at target 2 meet the wall (at seed 0, the default, the first
+    # one clears it), so the demo shows the evidence it infers.
+    result = _run("demo", "--fast", "--out", str(tmp_path), "--seed", "1")
     assert result.returncode == 0, result.stdout + result.stderr
     assert result.stdout.count("hit on attempt") == 3
-    assert "ball blocked" in result.stdout  # the wall stops the first throws at target 2
+    assert "ball blocked" in result.stdout
+    assert "candidates out of the blocked region at" in result.stdout
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
         "target1.png",
         "target2.png",

@@ -16,8 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gpn_hil import shipped
 from gpn_hil.cli.demo import WALL
 from gpn_hil.hil.operator import Operator
+from gpn_hil.hil.planner_daemon import load_live_sampler
 from gpn_hil.hil.stack import (
     DaemonError,
     free_port,
@@ -29,7 +31,10 @@ from gpn_hil.hil.stack import (
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.requests import AttemptOutcome, RequestStatus
+from gpn_hil.motion.collision import CollisionChecker
 from gpn_hil.motion.obstacles import ObstacleMap
+from gpn_hil.planning.planner import CandidatePlanner, Plan, RetryLoop
+from gpn_hil.robot.baxter import BaxterModel
 
 pytestmark = pytest.mark.stack
 
@@ -55,10 +60,33 @@ def stack():
         operator.close()
 
 
+def first_seed_whose_first_throw_meets_the_wall() -> int:
+    """The smallest request seed for which the planner's first throw at BEHIND_THE_WALL flies
+    its ball into WALL (python-fcl, the wall known here): the same planner, sampler and seed
+    as the daemon's, so the stack's first attempt is that throw. Which seeds do depends on the
+    model and its sampling; the test is about what the loop does next."""
+    model = BaxterModel()
+    planner = CandidatePlanner(load_live_sampler(str(shipped.FLOW)), model, refine=False)
+    checker = CollisionChecker(model, (WALL,))
+    plans: list[Plan] = []
+
+    def execute(number: int, plan: Plan):
+        plans.append(plan)
+        return 0, AttemptOutcome.MISS, plan.predicted, ""
+
+    for seed in range(50):
+        RetryLoop(planner, execute, np.array(BEHIND_THE_WALL), 0.1, 1, seed=seed).run()
+        first = checker.check_many([plans[-1].throw])[0].first
+        if first is not None and first.kind == "ball-obstacle":
+            return seed
+    raise AssertionError("no seed below 50 throws the ball into the wall first")
+
+
 def test_retry_until_hit_around_an_unknown_wall(stack) -> None:
     _, operator, _ = stack
     seen = []
-    result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=0, on_attempt=seen.append)
+    seed = first_seed_whose_first_throw_meets_the_wall()
+    result, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=seed, on_attempt=seen.append)
     assert result.status == RequestStatus.HIT, (result, attempts)
     outcomes = [a.outcome for a in attempts]
     blocked = AttemptOutcome.BALL_BLOCKED
@@ -440,6 +468,7 @@ def test_up_refuses_a_taken_port_before_starting_anything() -> None:
 # Without, in-process, the same seeds take 3, 4, 2, 3, 1, 1, 2 (benchmarks/unknown_wall.py). A
 # ball the tracker loses behind the wall ("not observed") shows no obstacle: no region.
 EVIDENCE_SEEDS = range(1, 8)
+INFERRED_FROM = (AttemptOutcome.BALL_BLOCKED, AttemptOutcome.ROBOT_COLLISION)
 
 
 def _flies_through(forward, policy: list[float], box) -> bool:
@@ -476,13 +505,15 @@ def test_an_unknown_wall_is_found_and_avoided_through_evidence(stack) -> None:
         evidence = operator.evidence
         assert evidence is not None and evidence.attempt == len(attempts)
         assert evidence.request_id == result.request_id and not evidence.kept
-        # Every blocked ball is a region, inferred from that attempt where the ball stopped;
-        # the wall itself (which nobody told the planner of) is not among them.
-        blocked = [a for a in attempts if a.outcome == AttemptOutcome.BALL_BLOCKED]
-        assert [r.attempt for r in evidence.regions] == [a.number for a in blocked]
-        for region, attempt in zip(evidence.regions, blocked, strict=True):
-            assert region.source == AttemptOutcome.BALL_BLOCKED and region.throw_id
-            assert region.point[:2] == pytest.approx(attempt.observed)
+        # Every blocked ball and every robot collision is a region, inferred from that attempt
+        # (a blocked one where the ball stopped); the wall itself (which nobody told the
+        # planner of) is not among them.
+        failed = [a for a in attempts if a.outcome in INFERRED_FROM]
+        assert [r.attempt for r in evidence.regions] == [a.number for a in failed]
+        for region, attempt in zip(evidence.regions, failed, strict=True):
+            assert region.source == attempt.outcome and region.throw_id
+            if attempt.outcome == AttemptOutcome.BALL_BLOCKED:
+                assert region.point[:2] == pytest.approx(attempt.observed)
         boxes = evidence.obstacles.obstacles
         assert all(box.name.startswith(PREFIX) for box in boxes)
         # No throw after a region was inferred flies (as predicted) through it.

@@ -190,6 +190,25 @@ def test_projection_as_flow_sampling_guidance(data, model, forward) -> None:
     assert np.median(after) < 1e-6 < 0.01 < np.median(before)
 
 
+def test_flow_integration_steps_can_be_set_when_loading(data, model) -> None:
+    """Fewer midpoint steps give nearby samples from the same noise (the live planner's 8
+    against the checkpoint's 16); anything but a flow model, or no steps, is refused."""
+    targets = data[1][:4]
+    default = load_sampler(shipped_data.FLOW)
+    fewer = load_sampler(shipped_data.FLOW, sample_steps=8)
+    assert (default.sample_steps, fewer.sample_steps) == (16, 8)
+    full = default.sample(targets, 32, seed=0).policies
+    coarse = fewer.sample(targets, 32, seed=0).policies
+    validate_policies(coarse.reshape(-1, 15), model)
+    span = default.normalizer.policy_high - default.normalizer.policy_low
+    change = np.abs(coarse - full) / span
+    assert 0 < np.median(change) < 0.01, np.median(change)
+    with pytest.raises(ValueError, match="at least 1"):
+        load_sampler(shipped_data.FLOW, sample_steps=0)
+    with pytest.raises(ValueError, match="holds a gpn model: sample_steps is for flow"):
+        load_sampler(shipped_data.GPN, sample_steps=8)
+
+
 @pytest.mark.parametrize("bad", [np.array([np.nan, 0.0]), np.zeros(3), np.zeros((2, 2, 2))])
 def test_bad_conditions_are_refused(data, model, family, tmp_path: Path, bad) -> None:
     trainer_type, config, _ = family

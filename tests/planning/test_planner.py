@@ -13,7 +13,13 @@ import pytest
 from gpn_hil import shipped
 from gpn_hil.learning.generative.base import Samples
 from gpn_hil.motion.obstacles import BoxObstacle
-from gpn_hil.planning.planner import CandidatePlanner, Plan, RetryLoop, policy_key
+from gpn_hil.planning.planner import (
+    CandidatePlanner,
+    Plan,
+    RetryLoop,
+    checking_batches,
+    policy_key,
+)
 
 TARGET = np.array([1.0, -0.5])  # a densely covered part of the repertoire's landing area
 TAU = 0.1
@@ -166,6 +172,39 @@ def test_plan_takes_the_candidate_predicted_nearest_the_target(
     np.testing.assert_allclose(plan.predicted, forward.predict(spread[order[0]]).landing[0])
     np.testing.assert_array_equal(plan.condition, condition)
     assert (plan.considered, plan.refused) == (len(spread), 0)
+
+
+@pytest.mark.parametrize(
+    "count, largest, sizes",
+    [(20, 8, [1, 2, 4, 8, 5]), (3, 8, [1, 2]), (5, 1, [1] * 5), (0, 8, []), (4, 0, [1] * 4)],
+)
+def test_checking_batches_grow_from_one_and_cover_the_order_once(count, largest, sizes) -> None:
+    order = list(range(100, 100 + count))
+    batches = list(checking_batches(order, largest))
+    assert [len(batch) for batch in batches] == sizes
+    assert [i for batch in batches for i in batch] == order
+
+
+def test_plan_checks_lazily_in_rank_order(make_planner, spread, forward) -> None:
+    """The best candidate is retimed and fcl-checked alone; only after it is refused do the
+    next two go together."""
+    order = _distance_order(forward, spread, TARGET)
+    planner = make_planner(FixedSampler(spread), check_batch=8)
+    retimed: list[int] = []
+    retime_many = planner.retimer.retime_many
+
+    def counting(policies):
+        retimed.append(len(policies))
+        return retime_many(policies)
+
+    planner.retimer.retime_many = counting  # type: ignore[method-assign]
+    plan = planner.plan(TARGET, TARGET, rng=np.random.default_rng(0))
+    assert plan is not None and retimed == [1]
+    retimed.clear()
+    blocker = _flight_blocker(forward, spread[order[0]])
+    plan = planner.plan(TARGET, TARGET, (blocker,), rng=np.random.default_rng(0))
+    assert plan is not None and plan.refused == 1 and retimed == [1, 2]
+    np.testing.assert_array_equal(plan.throw.policy, spread[order[1]])
 
 
 def test_plan_skips_excluded_candidates(make_planner, spread, forward) -> None:

@@ -71,18 +71,31 @@ def load_checkpoint(path: str | Path, architecture: dict | None = None) -> tuple
     return state, meta
 
 
-def load_sampler(path: str | Path, project: bool | None = None) -> PolicySampler:
+def load_sampler(
+    path: str | Path, project: bool | None = None, sample_steps: int | None = None
+) -> PolicySampler:
     """The sampler for whichever family the checkpoint at `path` holds.
 
     Args:
         project: land every sample on its condition with `LandingProjection`; None: as the
             model was trained (see `PolicySampler`).
+        sample_steps: a flow model's integration steps per sample (`FlowSampler`); None: the
+            checkpoint's.
 
     Raises:
         CheckpointError: see `load_checkpoint`.
+        ValueError: `sample_steps` for a model that is not a flow, or below 1.
     """
     state, meta = load_checkpoint(path)
-    return family(meta["model"]).sampler(state, meta, project)
+    if sample_steps is None:
+        return family(meta["model"]).sampler(state, meta, project)
+    if meta["model"] != "flow":
+        raise ValueError(
+            f"{path} holds a {meta['model']} model: sample_steps is for flow models only"
+        )
+    from gpn_hil.learning.generative.flow import FlowSampler
+
+    return FlowSampler(state, meta, project, sample_steps)
 
 
 __all__ = ["FAMILIES", "RegisteredFamily", "family", "load_checkpoint", "load_sampler"]

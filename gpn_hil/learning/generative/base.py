@@ -248,6 +248,11 @@ class LandingArea:
             f"the nearest point in it is ({nearest[0]:.2f}, {nearest[1]:.2f})"
         )
 
+    def central_point(self) -> np.ndarray:
+        """(2,) m: the centre of the area's cell nearest the centroid of its cells (inside it)."""
+        centres = self.origin + (np.argwhere(self.occupied) + 0.5) * _AREA_CELL
+        return centres[np.argmin(np.linalg.norm(centres - centres.mean(axis=0), axis=1))]
+
     def outside(self, conditions: np.ndarray) -> np.ndarray:
         """(M,) whether each (M, 2) condition lies outside the area."""
         cells = np.floor((conditions - self.origin) / _AREA_CELL).astype(int)

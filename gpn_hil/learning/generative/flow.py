@@ -141,12 +141,24 @@ class FlowTrainer(PolicyModelTrainer):
 
 
 class FlowSampler(PolicySampler):
-    """Integrates the trained velocity field; expected landings come from the forward model."""
+    """Integrates the trained velocity field; expected landings come from the forward model.
+
+    Args:
+        sample_steps: midpoint steps per sample; None: the checkpoint's `sample_steps`.
+
+    Raises:
+        ValueError: `sample_steps` below 1.
+    """
 
     config_type = FlowConfig
 
-    def __init__(self, state: dict, meta: dict, project: bool | None = None) -> None:
+    def __init__(
+        self, state: dict, meta: dict, project: bool | None = None, sample_steps: int | None = None
+    ) -> None:
         super().__init__(state, meta, project)
+        if sample_steps is not None and sample_steps < 1:
+            raise ValueError(f"sample_steps must be at least 1, not {sample_steps}")
+        self.sample_steps = self.config.sample_steps if sample_steps is None else sample_steps
         self.field = VelocityField(self.config)
         self.field.load_state_dict(state["field"])
         self.field.eval()
@@ -154,7 +166,7 @@ class FlowSampler(PolicySampler):
     def _draw(
         self, unit_conditions: torch.Tensor, rng: torch.Generator | None
     ) -> tuple[np.ndarray, None]:
-        unit = integrate(self.field, unit_conditions, self.config.sample_steps, rng)
+        unit = integrate(self.field, unit_conditions, self.sample_steps, rng)
         return unit.numpy(), None
 
 
