@@ -149,6 +149,8 @@ def planning_share(picks: np.ndarray, request_p50_ms: float) -> None:
         plans.append(plan)
         return 0, AttemptOutcome.MISS, plan.predicted, ""
 
+    RetryLoop(planner, execute, picks[0], 0.1, 1, seed=0).run()  # warm, as the daemon is
+    plans.clear()
     for k, target in enumerate(picks):  # seeded as the requests were
         RetryLoop(planner, execute, target, 0.1, 1, seed=k).run()
     ms = {

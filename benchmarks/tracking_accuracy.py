@@ -6,9 +6,10 @@ the emulated OptiTrack rig (8 cameras, `tracking.mocap` defaults) films each, an
 the landing error's median / p95 / max against the emulator's touchdown point, how many throws
 got a final "landed" event, and the latency from the true touchdown to the delivery of the frame
 that produced the event. Settings: 120 Hz (default noise), 120 Hz with 20 % of frames dropped,
-360 Hz.
+360 Hz. With `--drag` the emulated ball flies with quadratic air drag (the reality gap's,
+`robot_emulator.reality_gap`), as a real one does.
 
-    python benchmarks/tracking_accuracy.py [--throws 200] [--workers 2] [--seed 0]
+    python benchmarks/tracking_accuracy.py [--throws 200] [--workers 2] [--seed 0] [--drag]
 """
 
 from __future__ import annotations
@@ -29,18 +30,20 @@ SETTINGS = {
 _worker: dict = {}
 
 
-def _start() -> None:
+def _start(drag: bool) -> None:
     from gpn_hil.motion.retiming import ThrowRetimer
     from gpn_hil.robot.baxter import BaxterModel
     from gpn_hil.robot.kinematics import ArmKinematics
-    from robot_emulator.world import BaxterEmulator
+    from robot_emulator.reality_gap import RealityGap
+    from robot_emulator.world import BaxterEmulator, EmulatorConfig
 
     model = BaxterModel()
+    gap = RealityGap.only(drag=True) if drag else RealityGap()
     _worker.update(
         model=model,
         kinematics=ArmKinematics(model),
         retimer=ThrowRetimer(model),
-        emulator=BaxterEmulator(model=model),
+        emulator=BaxterEmulator(EmulatorConfig(reality_gap=gap), model),
     )
 
 
@@ -88,6 +91,7 @@ def main() -> None:
     parser.add_argument("--throws", type=int, default=200)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--drag", action="store_true", help="the ball flies with air drag")
     args = parser.parse_args()
     with np.load(shipped.REPERTOIRE) as data:
         policies = data["policies"]
@@ -97,7 +101,7 @@ def main() -> None:
     jobs = [(args.seed * 100_000 + i, policies[i]) for i in picks]
     rows = []
     with (
-        mp.get_context("spawn").Pool(args.workers, initializer=_start) as pool,
+        mp.get_context("spawn").Pool(args.workers, _start, (args.drag,)) as pool,
         tqdm(total=args.throws, desc="throws", unit="throw") as bar,
     ):
         for row in pool.imap(_track, jobs):

@@ -52,10 +52,15 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=12)
     parser.add_argument("--planners", nargs="+", default=["sampled", "refined"])
     parser.add_argument("--model", default=str(shipped.FLOW))
+    parser.add_argument(
+        "--sample-steps",
+        type=int,
+        help="a flow model's integration steps per sample (default: the planner daemon's)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = BaxterModel()
-    sampler = load_live_sampler(args.model)  # as the planner daemon samples
+    sampler = load_live_sampler(args.model, args.sample_steps)  # as the planner daemon samples
     kinematics = ArmKinematics(model)
     throws = 0
     with BaxterEmulator(model=model) as emulator, EmulatedMocap(model, obstacles=(WALL,)) as rig:

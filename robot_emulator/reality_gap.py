@@ -26,6 +26,7 @@ source of each, or says that it is an assumption.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
@@ -215,6 +216,30 @@ class RealityGap:
             f"{source}: a reality gap is true/false, a preset name ({sorted(PRESETS)}) or an "
             f"object of settings, got {value!r}"
         )
+
+    @classmethod
+    def from_spec(cls, spec: str, source: str) -> RealityGap:
+        """The gap a command-line value names: a preset name, or any config value as JSON
+        (`from_config`), e.g. 'baxter', '{"seed": 3}' or 'true'.
+
+        Raises:
+            ValueError: not JSON where it starts with "{", or what `from_config` refuses; the
+                message starts with `source` and the value.
+        """
+        spec = spec.strip()
+        where = f"{source} {spec}"
+        try:
+            value = json.loads(spec)
+        except ValueError as exc:  # json.JSONDecodeError is a ValueError
+            if spec.startswith("{"):
+                raise ValueError(f"{where}: {exc}") from exc
+            value = spec  # a bare preset name
+        try:
+            return cls.from_config(value, where)
+        except ValueError as exc:
+            if str(exc).startswith(where):
+                raise
+            raise ValueError(f"{where}: {exc}") from exc  # a setting's own error
 
     def to_config(self) -> dict:
         """The JSON-able mapping `from_config` turns back into this gap."""

@@ -36,7 +36,12 @@ one).
 Faults for tests, on `emulator/faults` (JSON {"joint_states": ...}): "normal", "silent" (stop
 publishing), "nan" (NaN positions), "renamed" (a wrong joint name).
 
+With a reality gap (`--reality-gap`, as the in-process emulator's) the impersonated robot
+differs from the ideal emulator as a real one does, so the whole stack can be measured where
+a replayed throw does not land where it was planned.
+
     python -m robot_emulator.wire_robots --robot baxter --listen tcp/127.0.0.1:7447
+        [--reality-gap baxter]
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ from gpn_hil.interface.messages import MessageError
 from gpn_hil.motion.trajectory import JointTrajectory
 from gpn_hil.robot.baxter import BaxterModel, source_urdf_path
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
+from robot_emulator.reality_gap import RealityGap
 from robot_emulator.world import ArmRun, BaxterEmulator, EmulatorConfig
 
 if TYPE_CHECKING:
@@ -88,19 +94,30 @@ class WireRobot(ABC):
     Args:
         session: an open zenoh session.
         model: the Baxter model.
+        reality_gap: how this "robot" differs from the ideal emulator (off by default), as the
+            in-process emulator's (`robot_emulator.reality_gap`): joint offsets, drag and slip
+            alike; the gripper opens its drawn lag after the command arrives; and the joint
+            velocity error at release, which this robot cannot shape into the motion ahead of
+            a release it learns of only then, adds its gripper-point velocity to the ball's.
     """
 
-    def __init__(self, session: zenoh.Session, model: BaxterModel | None = None) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        model: BaxterModel | None = None,
+        reality_gap: RealityGap | None = None,
+    ) -> None:
         self.session = session
         self.model = model or BaxterModel()
-        self.emulator = BaxterEmulator(EmulatorConfig(), self.model)
+        gap = reality_gap or RealityGap()
+        self.emulator = BaxterEmulator(EmulatorConfig(reality_gap=gap), self.model)
         self.run = ArmRun(self.emulator, record=False)
         self.lock = threading.Lock()
         self.target_q = self.model.start_pose.copy()
         self.target_qd = np.zeros(7)
         self.fault = "normal"
         self.ignored: dict[str, int] = {}
-        self._release_at: float | None = None  # wall time a gripper "open" arrived
+        self._release_at: float | None = None  # wall time a gripper "open" takes effect
         self._new_ball = False
         self._running = threading.Event()
         self._truth = session.declare_publisher(messages.GROUND_TRUTH_KEY)
@@ -138,7 +155,7 @@ class WireRobot(ABC):
 
     def open_gripper(self) -> None:
         with self.lock:
-            self._release_at = time.time()
+            self._release_at = time.time() + self.run.draw.release_lag_s
 
     def close_gripper(self) -> None:
         with self.lock:
@@ -192,7 +209,12 @@ class WireRobot(ABC):
                 release = due and self.run.held
                 if due:
                     self._release_at = None
-            self.run.step(release=release)
+                error = (
+                    self.emulator.gap.release_velocity_error(self.run.draw, self.target_qd)
+                    if release and self.emulator.gap.velocity_gain is not None
+                    else None
+                )
+            self.run.step(release=release, velocity_error=error)
             q, qd = np.array(self.run.q), np.array(self.run.qd)
             stamp = start + self.run.t
             phase = self._phase()
@@ -227,7 +249,7 @@ class EmulatedBaxter(WireRobot):
     """Baxter's right arm and gripper on ROS 1 through zenoh-bridge-ros1 (module docstring).
 
     Args:
-        session, model: as `WireRobot`.
+        session, model, reality_gap: as `WireRobot`.
         gripper_id: the right gripper's hardware id (commands for another id are ignored).
     """
 
@@ -242,9 +264,14 @@ class EmulatedBaxter(WireRobot):
     )
 
     def __init__(
-        self, session: zenoh.Session, model: BaxterModel | None = None, gripper_id: int = 65538
+        self,
+        session: zenoh.Session,
+        model: BaxterModel | None = None,
+        *,
+        gripper_id: int = 65538,
+        reality_gap: RealityGap | None = None,
     ) -> None:
-        super().__init__(session, model)
+        super().__init__(session, model, reality_gap)
         from gpn_hil.interface.ros1 import baxter_keys
 
         self.keys = baxter_keys("right")
@@ -361,7 +388,7 @@ class EmulatedRos2ControlArm(WireRobot):
     """An arm under ros2_control on ROS 2 through zenoh-bridge-ros2dds (module docstring).
 
     Args:
-        session, model: as `WireRobot`.
+        session, model, reality_gap: as `WireRobot`.
         joint_names: the robot's names of Baxter's 7 right-arm joints (in that order).
         description: the URDF it serves (the Baxter URDF by default).
         controller: the joint_trajectory_controller's name.
@@ -371,11 +398,13 @@ class EmulatedRos2ControlArm(WireRobot):
         self,
         session: zenoh.Session,
         model: BaxterModel | None = None,
+        *,
         joint_names: tuple[str, ...] = RIGHT_ARM_JOINTS,
         description: str | None = None,
         controller: str = "joint_trajectory_controller",
+        reality_gap: RealityGap | None = None,
     ) -> None:
-        super().__init__(session, model)
+        super().__init__(session, model, reality_gap)
         self.joint_names = tuple(joint_names)
         self.description = description or source_urdf_path().read_text()
         self._trajectory: tuple[float, JointTrajectory] | None = None  # start, trajectory
@@ -482,10 +511,22 @@ def main(argv: list[str] | None = None) -> int:
         "--joint-names", nargs=7, help="ros2_control: the robot's names of the 7 arm joints"
     )
     parser.add_argument("--description", help="ros2_control: serve this URDF file instead")
+    parser.add_argument(
+        "--reality-gap",
+        metavar="PRESET|JSON",
+        help="differ from the ideal emulator as a real arm does (robot_emulator.reality_gap): "
+        "'baxter' for the Baxter preset, or a JSON value of its settings, e.g. '{\"seed\": 3}'; "
+        "off by default",
+    )
     parser.add_argument("-v", "--verbose", action="store_true")
     add_endpoint_arguments(parser)
     args = parser.parse_args(argv)
     configure_logging(args.verbose)
+    try:
+        gap = RealityGap.from_spec(args.reality_gap or "off", "--reality-gap")
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     stop = stop_on_signals()
     with open_session(args.connect, args.listen) as session:
         options: dict[str, Any] = {}
@@ -496,7 +537,11 @@ def main(argv: list[str] | None = None) -> int:
         if options and args.robot != "ros2_control":
             print("error: --joint-names and --description are for ros2_control", file=sys.stderr)
             return 2
-        robot = WIRE_ROBOTS[args.robot](session, **options)
+        robot = WIRE_ROBOTS[args.robot](session, reality_gap=gap, **options)
+        if gap.enabled:  # a warning, as the emulator driver's: it shows without -v
+            logger.warning("%s; %s", gap.describe(), robot.emulator.gap.describe_draws())
+        else:
+            logger.info("%s", gap.describe())
         print(f"emulated {args.robot}: ready", flush=True)
         try:
             robot.serve(stop)

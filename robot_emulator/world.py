@@ -42,6 +42,7 @@ from gpn_hil.motion.trajectory import JointTrajectory
 from gpn_hil.robot.baxter import BaxterModel, resolved_urdf_path
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 from gpn_hil.robot.geometry import robot_geometry
+from gpn_hil.robot.kinematics import ArmKinematics
 from robot_emulator.reality_gap import RealityGap, ThrowDraw, velocity_error_profile
 
 logger = logging.getLogger(__name__)
@@ -692,6 +693,8 @@ class ArmRun:
         gap = emulator.config.reality_gap
         self._drag = ball.drag_constant() if gap.drag_on else 0.0
         self._slips = gap.slips
+        self._kinematics: ArmKinematics | None = None  # built for the first velocity error
+        self._offset = np.asarray(ball.offset_in_gripper, float)
         self.draw = emulator.next_throw()  # this throw's share of the reality gap
         self.steps = 0
         self.q, self.qd = emulator.arm_state()
@@ -740,8 +743,18 @@ class ArmRun:
         self.draw = self.emulator.next_throw()
         self.emulator.attach_ball()
 
-    def step(self, release: bool = False) -> None:
-        """One physics step; with `release`, the gripper lets go at its end (if it holds)."""
+    def step(self, release: bool = False, velocity_error: np.ndarray | None = None) -> None:
+        """One physics step; with `release`, the gripper lets go at its end (if it holds).
+
+        Args:
+            velocity_error: (7,) rad/s the joints move faster than the physics has them as the
+                ball leaves: the reality gap's tracking error, for a caller that learns of the
+                release only as it happens (a wire robot) and so cannot shape the motor targets
+                around it as `BaxterEmulator.execute` does. The ball leaves with the gripper
+                point's velocity from it added, taken at the joints' reported angles (a 0.5°
+                calibration offset changes it by under 1 %); the arm's own motion does not
+                show it.
+        """
         e = self.emulator
         if not e.ball_held and self._drag > 0.0:
             v = np.array(e.ball_state[1])
@@ -758,7 +771,14 @@ class ArmRun:
         if not e.ball_held:
             self._record_ball(t)
         elif release:
-            e.release_ball(self._slip(e.ball_state[1]) if self._slips else None)
+            change = np.array(self._slip(e.ball_state[1])) if self._slips else np.zeros(3)
+            if velocity_error is not None:
+                if self._kinematics is None:
+                    self._kinematics = ArmKinematics(e.model)
+                change += self._kinematics.point_state(
+                    np.array(self.q)[None], np.asarray(velocity_error, float)[None], self._offset
+                )[1][0]
+            e.release_ball(change.tolist() if change.any() else None)
             self.release_state = (t, *e.ball_state)
             self._record_ball(t)
         self._contacts(t, before_step)

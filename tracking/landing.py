@@ -1,6 +1,8 @@
 """Where and when the ball lands, estimated online from noisy, gappy marker positions.
 
-A throw's flight is a parabola under gravity (no drag at these speeds: < 1 cm over 2 m). The
+A throw's flight is nearly a parabola under gravity. Air drag bends it: on a tennis ball at
+4–5 m/s it is 3–4 % of g, centimetres over a flight, so the fit weights recent points (its
+memory, `memory_s`) and follows the bent path, while each step stays a parabola. The
 estimator looks for the start of flight — a window of consecutive points that a ballistic fit
 explains to within the gate — then grows the fit point by point: each new point is compared with
 the fit's prediction, and one inside the gate joins it (a linear least-squares fit in p₀, v₀ per
@@ -44,12 +46,21 @@ class LandingSettings:
             fit a parabola to start a flight ...
         start_tolerance: ... each within this many `noise_m` (a moving arm does not).
         max_rms: a flight whose fit residual (RMS per coordinate) exceeds this many `noise_m`
-            is not ballistic.
+            is not ballistic. 5, not 3: within the fit's memory, drag still bends the path
+            about a millimetre from the fit's parabola. With the memory, this and the gate
+            judge the recent flight; only `max_acceleration_error` looks at all of it.
         max_acceleration_error: when a flight ends, a fit with free acceleration must find
             gravity to within this (m/s²) or 5 σ of its estimate, whichever is larger. The held
             ball on a smooth stretch of the arm's path can follow a parabola's one-step
             predictions for 0.1 s and more, never its acceleration.
         gate_m: a point farther than this from the fit's prediction does not belong to it.
+        memory_s: s, how long the fit remembers a point (`BallisticFit`): air drag bends a
+            thrown ball's path by centimetres from a parabola over a flight, so the gate
+            compares each point with the parabola of the recent flight; None: of all of it.
+            With 0.1 s and max_rms 5, 40 of 40 dragged throws are seen to land at 120 Hz
+            (`python benchmarks/tracking_accuracy.py --drag`), and the accuracy without drag
+            is as with the whole flight (docs/tracking.md); with the whole flight and max_rms
+            3, dragged throws were reported blocked in mid-air (tests/tracking).
         min_flight_s: a flight that stops in the air sooner than this after it began was the
             arm's motion, not a throw, and is forgotten.
         min_observations: the fewest flight points a landing may be estimated from.
@@ -66,9 +77,10 @@ class LandingSettings:
     noise_m: float = 0.0005
     start_window_s: float = 0.05
     start_tolerance: float = 4.0
-    max_rms: float = 3.0
+    max_rms: float = 5.0
     max_acceleration_error: float = 1.5
     gate_m: float = 0.005
+    memory_s: float | None = 0.1
     min_flight_s: float = 0.1
     min_observations: int = 8
     rest_margin_m: float = 0.04
@@ -78,10 +90,16 @@ class LandingSettings:
 
 
 class BallisticFit:
-    """Least-squares p(t) = p₀ + v₀ τ − ½ g τ² ẑ, τ = t − t₀, from running sums."""
+    """Least-squares p(t) = p₀ + v₀ τ − ½ g τ² ẑ, τ = t − t₀, from running sums.
 
-    def __init__(self, gravity: float, t0: float) -> None:
+    With `memory_s`, a point's weight is exp(−age / memory_s): the fit is the parabola of the
+    last tenth of a second or so, which follows a flight that air drag bends away from any one
+    parabola. None: every point counts alike.
+    """
+
+    def __init__(self, gravity: float, t0: float, memory_s: float | None = None) -> None:
         self.gravity, self.t0 = gravity, t0
+        self.memory_s = memory_s
         self.n = 0
         self._s = np.zeros(3)  # Σ1, Στ, Στ²
         self._y = np.zeros((2, 3))  # Σy, Σyτ per axis (y: position with gravity removed)
@@ -94,6 +112,11 @@ class BallisticFit:
     def add(self, time: float, position: np.ndarray) -> None:
         tau = time - self.t0
         y = self._gravity_free(tau, position)
+        if self.memory_s is not None and self.n:
+            decay = np.exp(-(time - self.last_time) / self.memory_s)
+            self._s *= decay
+            self._y *= decay
+            self._yy *= decay
         self.n += 1
         self._s += (1.0, tau, tau * tau)
         self._y[0] += y
@@ -119,8 +142,10 @@ class BallisticFit:
         return v0 - np.array([0.0, 0.0, self.gravity * (time - self.t0)])
 
     def residual_variance(self) -> float:
-        """Pooled per-coordinate residual variance (3n − 6 degrees of freedom)."""
-        if self.n <= 2:
+        """Pooled per-coordinate residual variance (3n − 6 degrees of freedom, n the points'
+        total weight)."""
+        weight = float(self._s[0])
+        if self.n <= 2 or weight <= 2.0:
             return 0.0
         p0, v0 = self.solve()
         s0, s1, s2 = self._s
@@ -133,7 +158,7 @@ class BallisticFit:
             + 2 * p0 * v0 * s1
             + v0 * v0 * s2
         )
-        return float(max(sse.sum(), 0.0) / (3 * self.n - 6))
+        return float(max(sse.sum(), 0.0) / (3 * weight - 6))
 
     def crossing(self, height: float) -> float | None:
         """The later time the fit's z passes `height`, or None if it never does."""
@@ -222,7 +247,7 @@ class LandingEstimator:
             self._window.pop(0)
         if len(self._window) < 5 or time - self._window[0][0] < s.start_window_s:
             return None
-        fit = BallisticFit(s.gravity, self._window[0][0])
+        fit = BallisticFit(s.gravity, self._window[0][0], s.memory_s)
         for t, p in self._window:
             fit.add(t, p)
         worst = max(np.linalg.norm(p - fit.predict(t)) for t, p in self._window)

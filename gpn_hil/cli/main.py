@@ -540,19 +540,12 @@ def _reality_gap(args: argparse.Namespace) -> RealityGap | str | None:
     """The `up --reality-gap` value as a gap (None: not asked for), or the error to print."""
     if args.reality_gap is None:
         return None
-    import json
-
-    from gpn_hil.drivers import BACKENDS
     from robot_emulator.reality_gap import RealityGap
 
-    if BACKENDS[args.backend].wire_robot:
-        return "--reality-gap is for the in-process emulator backend only"
-    spec = args.reality_gap.strip()
     try:
-        value = json.loads(spec) if spec.startswith("{") else spec
-        return RealityGap.from_config(value, "--reality-gap")
-    except ValueError as exc:  # json.JSONDecodeError is a ValueError
-        return f"--reality-gap {spec}: {exc}"
+        return RealityGap.from_spec(args.reality_gap, "--reality-gap")
+    except ValueError as exc:
+        return str(exc)
 
 
 def _home(args: argparse.Namespace) -> int:
@@ -954,9 +947,10 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="?",
         const="baxter",
         metavar="PRESET|JSON",
-        help="emulator: switch on a seeded reality gap (release delay and jitter, joint velocity "
-        "error at release, ball slip, air drag, joint offsets): alone or 'baxter' for the "
-        "Baxter preset, or a JSON object of its settings, e.g. '{\"seed\": 3}'. Off by default",
+        help="switch on the emulated arm's seeded reality gap (release delay and jitter, joint "
+        "velocity error at release, ball slip, air drag, joint offsets), for the in-process "
+        "emulator and the impersonated real arms alike: alone or 'baxter' for the Baxter "
+        "preset, or a JSON object of its settings, e.g. '{\"seed\": 3}'. Off by default",
     )
     up.add_argument(
         "--log-dir",

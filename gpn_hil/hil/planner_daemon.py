@@ -93,14 +93,15 @@ logger = logging.getLogger(__name__)
 # 190 kB to 44 kB and its encoding from 10 ms to 2 ms.
 COMMAND_PERIOD = 0.005
 # A flow model's integration steps per sample in the live planner, against the shipped
-# checkpoint's 16: sampling 64 candidates takes 2.2 ms instead of 10.6 (8 steps: 4.4), which
-# issue #15's request latency needs. Refined, the candidates are as good: retimed, fcl-free and
-# on target 86.0 % and 87.2 % of them at seeds 0 and 1 against 86.0 % and 86.4 % at 16 steps,
-# diversity 0.282 m against 0.275 m (python benchmarks/gpn_feasibility.py --refine
-# --sample-steps 4 --seed S). Behind the demo's unknown wall a hit took a mean 1.75 attempts
-# over 60 seeds against 1.57 at 16 steps, median 1 and at most 4 either way (python
-# benchmarks/unknown_wall.py --seeds 60 --planners refined, the steps set in the script): a
-# difference within the noise of 60 seeds (about 0.15 attempts), but the one cost seen.
+# checkpoint's 16: sampling 64 candidates takes a quarter of the time (python
+# benchmarks/refine_speed.py prints both), which issue #15's request latency needs. Refined,
+# the candidates are as good: retimed, fcl-free and on target 86.0 % and 87.2 % of them at
+# seeds 0 and 1 against 86.0 % and 86.4 % at 16 steps, diversity 0.282 m against 0.275 m
+# (python benchmarks/gpn_feasibility.py --refine --sample-steps 4 --seed S). Behind the demo's
+# unknown wall a hit took a mean 1.75 attempts over 60 seeds against 1.57 at 16 steps, median
+# 1 and at most 4 either way (python benchmarks/unknown_wall.py --seeds 60 --planners refined
+# [--sample-steps 16]): a difference within the noise of 60 seeds (about 0.15 attempts), but
+# the one cost seen.
 LIVE_FLOW_STEPS = 4
 
 
@@ -162,8 +163,10 @@ class PlannerDaemon:
 
     def warm_up(self) -> None:
         """Plan once for a target in the model's area, and forget it: a fresh process's first
-        plan paid one-off costs (torch's first calls, the fcl checker) and took 41–48 ms where
-        the next took 15–20 (benchmarks/hil_latency.py), so the operator's first request did."""
+        plan pays one-off costs (torch's first calls, the fcl checker without obstacles), and
+        without this the operator's first request paid them: 41–48 ms where the next took
+        15–20 (the first entries of `python benchmarks/hil_latency.py --latencies-only`
+        before this existed)."""
         target = self.sampler.area.central_point()
         self.planner.plan(target, target, rng=np.random.default_rng(0))
 

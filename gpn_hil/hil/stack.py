@@ -175,23 +175,20 @@ def local_stack(
 
     `refine=False` starts the planner with --no-refine (candidates as sampled).
 
-    `reality_gap` (emulator backend only) is the driver config's "reality_gap" value, written to
-    the driver's --config file: "baxter" (the preset), true, or a mapping of
+    `reality_gap` is the emulated arm's: "baxter" (the preset), true, or a mapping of
     `robot_emulator.reality_gap.RealityGap` fields such as {"seed": 3}; None or false: no gap.
-    The driver checks it (a bad one: DaemonError with its message) and logs which gap it runs.
+    For the emulator backend it is the driver config's "reality_gap" value, written to the
+    driver's --config file; for a real-arm backend the robot impersonating it gets it
+    (`robot_emulator.wire_robots --reality-gap`), and the driver runs as on a real arm. Either
+    checks it (a bad one: DaemonError with its message) and logs which gap it runs.
 
     Raises:
-        ValueError: an unknown backend, or a reality gap asked of a real-arm backend.
+        ValueError: an unknown backend.
         DaemonError: `endpoint` (or the console's port) is taken (another stack?), before
             anything starts; or a daemon did not come up.
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
-    if reality_gap not in (None, False) and BACKENDS[backend].wire_robot:
-        raise ValueError(
-            f"a reality gap is the in-process emulator's; the {backend} backend's robot is "
-            "emulated on its wire without one (use backend='emulator')"
-        )
     endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
     if endpoint_in_use(endpoint):
         raise DaemonError(
@@ -212,6 +209,10 @@ def local_stack(
         settings.setdefault("state_timeout_s", EMULATED_ROBOT_STATE_TIMEOUT_S)
     elif reality_gap not in (None, False):
         settings["reality_gap"] = reality_gap
+    wire_robot_args = [*connect, "-v"]
+    if BACKENDS[backend].wire_robot and reality_gap not in (None, False):
+        # The impersonated robot is where a real arm's gap would be: it gets it, not the driver.
+        wire_robot_args += ["--reality-gap", json.dumps(reality_gap)]
     with contextlib.ExitStack() as stack:
         if settings:
             folder = Path(stack.enter_context(tempfile.TemporaryDirectory()))
@@ -227,7 +228,7 @@ def local_stack(
 
         start("router", "gpn_hil.interface.router", "--listen", endpoint)
         if BACKENDS[backend].wire_robot:
-            start("wire_robot", "robot_emulator.wire_robots", "--robot", backend, *connect, "-v")
+            start("wire_robot", "robot_emulator.wire_robots", "--robot", backend, *wire_robot_args)
         start("driver", "gpn_hil.drivers.daemon", *driver_args)
         start("tracker", "tracking.daemon", *connect, "-v")
         start("planner", "gpn_hil.hil.planner_daemon", *planner_args)

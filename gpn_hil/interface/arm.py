@@ -471,9 +471,11 @@ def joint_trajectory_msg(
         message_type("trajectory_msgs/msg/JointTrajectoryPoint"),
         message_type("builtin_interfaces/msg/Duration"),
     )
-    # One copy each, whose rows the points take: the message owns its arrays, and a copy per
-    # point made the message take 2.3 ms to build for a 2 s throw against 0.9 ms.
-    positions, velocities = np.array(positions, np.float64), np.array(velocities, np.float64)
+    # One C-ordered copy each, whose rows the points take (the serialiser needs contiguous
+    # rows): the message owns its arrays, and a copy per point made building it cost more
+    # than encoding it (docs/stack.md, "Building the command").
+    positions = np.array(positions, np.float64, order="C")
+    velocities = np.array(velocities, np.float64, order="C")
     times = np.asarray(times, np.float64)
     whole = np.floor(times)
     nanoseconds = np.minimum(np.round((times - whole) * 1e9), 999_999_999).astype(np.int64)

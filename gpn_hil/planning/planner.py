@@ -85,9 +85,9 @@ class ExecutionDetail(NamedTuple):
 def checking_batches(order: list[int], largest: int) -> Iterator[list[int]]:
     """`order` in batches of 1, 2, 4, ... up to `largest`: lazily, in rank order.
 
-    python-fcl costs ~2.5 ms per throw checked alone and ~2.1 ms per throw in a batch of 8, and
-    the first candidate usually passes: checking it alone first took the shipped flow model's
-    plan from 35 to 21 ms median, while a run of refusals still gets the batches' saving.
+    Retiming and checking a candidate costs about 3 ms (the "ruckig + fcl" of
+    benchmarks/hil_latency.py's planning line) and the first candidate usually passes, so it
+    goes alone; a run of refusals still gets the larger batches' saving per throw.
     """
     start, size = 0, 1
     while start < len(order):

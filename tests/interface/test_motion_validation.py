@@ -281,3 +281,21 @@ def test_throw_trajectory_has_no_segment_below_the_minimum(model, throws) -> Non
             assert _shortest(trajectory, period) >= MIN_SEGMENT_S - 1e-12
             k = int(np.searchsorted(trajectory.times, release))
             assert trajectory.times[k] == release == t_T
+
+
+def test_a_trajectory_message_owns_its_arrays_whatever_their_layout() -> None:
+    """`joint_trajectory_msg` copies its inputs once, into C order: a column-major (K, 7)
+    input (what `a[:, order]` gives) encodes to the same bytes as a C-ordered one, and
+    changing an input afterwards does not change the message."""
+    from gpn_hil.interface.arm import joint_trajectory_msg
+
+    rng = np.random.default_rng(0)
+    times = np.linspace(0.0, 1.0, 6)
+    positions, velocities = rng.normal(size=(6, 7)), rng.normal(size=(6, 7))
+    names = list(RIGHT_ARM_JOINTS)
+    plain = messages.encode(joint_trajectory_msg(0.0, names, times, positions, velocities))
+    fortran = np.asfortranarray(positions)
+    message = joint_trajectory_msg(0.0, names, times, fortran, np.asfortranarray(velocities))
+    assert messages.encode(message) == plain
+    fortran[0, 0] = 99.0
+    assert messages.encode(message) == plain

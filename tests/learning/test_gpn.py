@@ -191,8 +191,8 @@ def test_projection_as_flow_sampling_guidance(data, model, forward) -> None:
 
 
 def test_flow_integration_steps_can_be_set_when_loading(data, model) -> None:
-    """Fewer midpoint steps give nearby samples from the same noise (the live planner's 8
-    against the checkpoint's 16); anything but a flow model, or no steps, is refused."""
+    """Fewer midpoint steps give nearby samples from the same noise (8 against the
+    checkpoint's 16); anything but a flow model, or no steps, is refused."""
     targets = data[1][:4]
     default = load_sampler(shipped_data.FLOW)
     fewer = load_sampler(shipped_data.FLOW, sample_steps=8)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -12,13 +13,14 @@ import pytest
 
 from gpn_hil import shipped
 from gpn_hil.drivers.configs import ConfigError, config_from_dict, load_config
+from gpn_hil.hil.stack import wait_for
 from gpn_hil.motion.trajectory import JointTrajectory, throw_trajectory
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.ballistics import flight_to_floor
 from gpn_hil.throw.forward_model import ForwardModel
 from robot_emulator.driver import EmulatorDriver, EmulatorDriverConfig
 from robot_emulator.reality_gap import RealityGap
-from robot_emulator.world import BaxterEmulator, EmulatorConfig, ThrowResult
+from robot_emulator.world import ArmRun, BaxterEmulator, EmulatorConfig, ThrowResult
 
 # Shipped repertoire throws released at 3–3.3 m/s that touch nothing but the floor.
 THROWS = (0, 1, 4)
@@ -310,12 +312,95 @@ def test_up_refuses_a_bad_reality_gap_before_starting_anything(capsys, monkeypat
     assert main(["up", "--reality-gap", '{"seed": -1}']) == 2
     assert "seed must be a non-negative integer" in capsys.readouterr().err
     assert main(["up", "--reality-gap", "{not json"]) == 2
-    assert main(["up", "--backend", "baxter", "--reality-gap"]) == 2
-    assert "emulator backend only" in capsys.readouterr().err
+    assert "--reality-gap {not json: Expecting property name" in capsys.readouterr().err
+    assert main(["up", "--backend", "baxter", "--reality-gap", "nope"]) == 2
+    assert "--reality-gap nope: unknown reality gap preset 'nope'" in capsys.readouterr().err
+
+
+# -- the impersonated real arms (robot_emulator.wire_robots) ------------------------------------
+
+
+def test_a_velocity_error_at_release_adds_its_gripper_point_velocity_to_the_ball(
+    model: BaxterModel, forward: ForwardModel
+) -> None:
+    """How a wire robot, which learns of the release only when the gripper command comes,
+    applies the joint velocity error: as the ball's velocity change the error gives the
+    gripper point (the forward model's release velocity is linear in θ̇)."""
+    error = np.array([0.05, -0.03, 0.02, 0.04, -0.05, 0.03, 0.01])
+    leaving = []
+    with BaxterEmulator(model=model) as emulator:
+        for velocity_error in (None, error):
+            run = ArmRun(emulator, record=False)
+            run.command(model.start_pose, np.zeros(7))
+            run.step()
+            run.step(release=True, velocity_error=velocity_error)
+            assert not run.held
+            leaving.append((np.array(run.q), np.array(emulator.ball_state[1])))
+    (q, plain), (_, perturbed) = leaving
+    policy = np.concatenate([q, np.zeros(7), [0.5]])
+    moved = policy.copy()
+    moved[7:14] = error
+    expected = forward.release_state(moved)[1][0] - forward.release_state(policy)[1][0]
+    np.testing.assert_allclose(perturbed - plain, expected, atol=1e-9)
+
+
+def test_a_wire_robot_opens_its_gripper_the_drawn_lag_after_the_command() -> None:
+    """The emulated Baxter with a 0.1 s release delay: the ball leaves no earlier than 0.1 s
+    (on the emulator's clock, which its ground truth is stamped on) after the gripper command
+    reached it. Only this bound is checked: how much later depends on the host's load."""
+    import threading
+
+    from gpn_hil.interface import messages
+    from gpn_hil.interface.bus import open_session
+    from robot_emulator.wire_robots import EmulatedBaxter
+
+    gap = RealityGap.only(seed=0, release_delay_s=0.1)
+    flying: list[float] = []
+
+    def on_truth(sample) -> None:
+        msg = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/BallGroundTruth")
+        times = np.asarray(msg.times)[np.asarray(msg.phases) == messages.BALL_FLYING]
+        flying.extend(times.tolist())
+
+    stop = threading.Event()
+    with open_session() as session:
+        session.declare_subscriber(messages.GROUND_TRUTH_KEY, on_truth)
+        robot = EmulatedBaxter(session, reality_gap=gap)
+        server = threading.Thread(target=robot.serve, args=(stop,), daemon=True)
+        server.start()
+        try:
+            commanded = time.time()
+            robot.open_gripper()
+            assert wait_for(lambda: bool(flying), 30), "the ball never left"
+        finally:
+            stop.set()
+            server.join(10)
+            robot.close()
+    assert flying[0] >= commanded + 0.1 - 1e-3, flying[0] - commanded
+
+
+@pytest.mark.stack
+def test_the_stack_runs_on_a_wire_robot_with_a_reality_gap(tmp_path) -> None:
+    """planner → Baxter driver → the impersonated Baxter with the 'baxter' gap → tracker: the
+    robot says which gap it runs, and the tracker sees its throws land (air drag and all).
+    Whether one lands within τ is not asked: on the wire the release follows the gripper
+    command's arrival, which a loaded host delays."""
+    from gpn_hil.hil.operator import Operator
     from gpn_hil.hil.stack import local_stack
+    from gpn_hil.interface.bus import open_session
+    from gpn_hil.interface.requests import AttemptOutcome, RequestStatus
 
     with (
-        pytest.raises(ValueError, match="in-process emulator"),
-        local_stack(backend="baxter", reality_gap="baxter"),
+        local_stack(backend="baxter", reality_gap={"seed": 3}, log_dir=tmp_path) as endpoint,
+        open_session(connect=[endpoint]) as session,
     ):
-        pass
+        operator = Operator(session)
+        try:
+            result, attempts = operator.throw((1.2, -1.0), 0.05, 3, seed=0)
+        finally:
+            operator.close()
+    landed = (AttemptOutcome.HIT, AttemptOutcome.MISS)
+    assert result.status in (RequestStatus.HIT, RequestStatus.MISS), result
+    assert any(a.outcome in landed for a in attempts), [(a.outcome, a.reason) for a in attempts]
+    log = (tmp_path / "wire_robot.log").read_text()
+    assert "reality gap 'baxter' (seed 3)" in log and "joint offsets [" in log

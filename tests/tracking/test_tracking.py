@@ -250,3 +250,29 @@ def test_a_slow_swing_before_a_drop_is_not_a_blocked_ball(model, emulator) -> No
     event = _final(BallTracker(), frames)
     assert event.outcome == LandingOutcome.LANDED
     assert np.linalg.norm(event.point - result.landing_point) < 0.01
+
+
+def test_a_ball_bent_by_air_drag_is_tracked_to_its_landing(model) -> None:
+    """With quadratic air drag (the reality gap's, a tennis ball), a throw's path leaves any
+    one parabola by centimetres: a fit of the whole flight put later points outside its 5 mm
+    gate and called the ball blocked in the air. The fit of the recent flight (`memory_s`)
+    follows it to the floor, within a centimetre."""
+    from robot_emulator.reality_gap import RealityGap
+    from robot_emulator.world import BaxterEmulator, EmulatorConfig
+    from tracking.landing import LandingSettings
+
+    kinematics = ArmKinematics(model)
+    config = EmulatorConfig(reality_gap=RealityGap.only(drag=True))
+    with BaxterEmulator(config, model) as dragged, np.load(shipped.REPERTOIRE) as data:
+        throws = clean_throws(dragged, data["policies"], 6, seed=3)
+    recent_fit, whole_flight_fit = [], []
+    for k, (_, result) in enumerate(throws):
+        with EmulatedMocap(model, MocapSettings(seed=k)) as mocap:
+            frames = mocap.capture(GroundTruth.from_throw(result, kinematics, throw_id=1))
+        recent_fit.append(_final(BallTracker(), frames))
+        whole_flight = LandingSettings(memory_s=None)
+        whole_flight_fit.append(_final(BallTracker(whole_flight), frames).outcome)
+    assert whole_flight_fit.count(LandingOutcome.LANDED) < len(throws)  # what it fixes
+    for event, (_, result) in zip(recent_fit, throws, strict=True):
+        assert event.outcome == LandingOutcome.LANDED, event
+        assert np.linalg.norm(event.point - result.landing_point) < 0.01
