@@ -38,7 +38,7 @@ from gpn_hil.interface.arm import (
 )
 from gpn_hil.motion.trajectory import JointTrajectory
 from gpn_hil.robot.baxter import BaxterModel
-from robot_emulator.reality_gap import RealityGap
+from robot_emulator.reality_gap import RealityGap, log_gap
 from robot_emulator.world import BaxterEmulator, EmulatorConfig
 
 logger = logging.getLogger(__name__)
@@ -107,12 +107,7 @@ class EmulatorDriver(ArmDriver):
         self.emulator = BaxterEmulator(
             EmulatorConfig(realtime=self.realtime, reality_gap=gap), self.model
         )
-        # Said at start-up, so whoever reads the log (the demo, a session) knows which world the
-        # throws ran in; a gap that is on is said even without -v.
-        if gap.enabled:
-            logger.warning("%s; %s", gap.describe(), self.emulator.gap.describe_draws())
-        else:
-            logger.info("%s", gap.describe())
+        log_gap(logger, gap, self.emulator.gap)
 
     def _connected(self) -> BaxterEmulator:
         if self.emulator is None:

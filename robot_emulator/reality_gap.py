@@ -27,6 +27,7 @@ source of each, or says that it is an assumption.
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PRESETS", "GapSession", "RealityGap", "ThrowDraw", "velocity_error_profile"]
+__all__ = ["PRESETS", "GapSession", "RealityGap", "ThrowDraw", "log_gap", "velocity_error_profile"]
 
 # s: the joint velocity error is built up and taken back within about ±2 of these around the
 # release, so that the joints' positions at release (and the start of the throw) are unchanged.
@@ -398,6 +399,16 @@ class GapSession:
             gains = ", ".join(f"{v * 100:+.1f}" for v in self.velocity_gain)
             parts.append(f"velocity gain errors [{gains}] %")
         return "; ".join(parts) if parts else "no session draws"
+
+
+def log_gap(log: logging.Logger, gap: RealityGap, session: GapSession) -> None:
+    """Say at start-up which world the throws run in, so whoever reads the log (the demo, a
+    session) knows: a gap that is on, with `session`'s draws, as a warning (it shows without
+    -v); an ideal world at info."""
+    if gap.enabled:
+        log.warning("%s; %s", gap.describe(), session.describe_draws())
+    else:
+        log.info("%s", gap.describe())
 
 
 def velocity_error_profile(times: np.ndarray, release: float) -> tuple[np.ndarray, np.ndarray]:

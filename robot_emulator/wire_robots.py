@@ -66,7 +66,7 @@ from gpn_hil.interface.messages import MessageError
 from gpn_hil.motion.trajectory import JointTrajectory
 from gpn_hil.robot.baxter import BaxterModel, source_urdf_path
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
-from robot_emulator.reality_gap import RealityGap
+from robot_emulator.reality_gap import RealityGap, log_gap
 from robot_emulator.world import ArmRun, BaxterEmulator, EmulatorConfig
 
 if TYPE_CHECKING:
@@ -538,10 +538,7 @@ def main(argv: list[str] | None = None) -> int:
             print("error: --joint-names and --description are for ros2_control", file=sys.stderr)
             return 2
         robot = WIRE_ROBOTS[args.robot](session, reality_gap=gap, **options)
-        if gap.enabled:  # a warning, as the emulator driver's: it shows without -v
-            logger.warning("%s; %s", gap.describe(), robot.emulator.gap.describe_draws())
-        else:
-            logger.info("%s", gap.describe())
+        log_gap(logger, gap, robot.emulator.gap)
         print(f"emulated {args.robot}: ready", flush=True)
         try:
             robot.serve(stop)
