@@ -347,12 +347,15 @@ class DriverServer:
             reason=report.reason,
             release_time=float("nan") if report.release_time is None else report.release_time,
         )
-        self._results.put(messages.encode(result))
-        logger.info("throw %d: %s %s", msg.throw_id, report.outcome, report.reason)
+        # The status first: a client that has the result may send the next throw at once, and
+        # must find the driver idle (both go out on this session in order). The other way
+        # round, through the Baxter wire, the next throw was refused as "executing".
         if self._estop.is_set():
             self._set(DriverState.ESTOP, "e-stop engaged")
         else:
             self._set(DriverState.IDLE, report.reason)
+        self._results.put(messages.encode(result))
+        logger.info("throw %d: %s %s", msg.throw_id, report.outcome, report.reason)
 
     def _monitor(self, t: float, q: np.ndarray, qd: np.ndarray) -> bool:
         if self._estop.is_set():

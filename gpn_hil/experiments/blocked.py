@@ -90,7 +90,8 @@ def oracle(ctx: Context, target: np.ndarray, wall: BoxObstacle) -> dict:
     `ORACLE_STARTS` starts, half uniform random valid policies over the whole box and half the
     repertoire's throws that land nearest the target, are refined onto it with the wall known
     (`CandidateRefiner`: landing by Gauss–Newton, clearance of the ball's path and the arm's
-    spheres in the landing's null space); those the refiner puts within τ / 2 and in range are
+    spheres in the landing's null space, and the arc lift over the wall for flights those steps
+    leave in it); those the refiner puts within τ / 2 and in range are
     checked with ruckig and python-fcl, and up to `ORACLE_EXECUTED` of the passing ones are
     executed in the emulator with the wall. So a method's 0 hits can be told apart from a target
     nothing reaches.
@@ -347,36 +348,51 @@ def claims(ctx: Context, results: dict) -> list[Claim]:
             f"{found['passed_checks']} pass ruckig and fcl; executed with the wall: "
             f"{found['hits']} of {found['executed']} hit",
             found["hits"] > 0,
-            f"the multi-start refinement is a weak search here: every throw it puts on the "
-            f"target collides (fcl). Yet {', '.join(reached)} hit this target, so it is "
-            "reachable: the model's samples are better starts than random or repertoire throws"
-            if reached
-            else "no throw found by the oracle or any method clears the wall and hits",
+            (
+                f"the {found['executed']} of its throws that pass ruckig and fcl executed, none hit"
+                if found["passed_checks"]
+                else "the multi-start refinement is a weak search here: no throw it puts on the "
+                "target passes ruckig and fcl"
+            )
+            + (
+                f". Yet {', '.join(reached)} hit this target, so it is reachable"
+                if reached
+                else "; no method hits it either"
+            ),
         )
     )
-    refined, refined_loop = (
+    refined, refined_checked, refined_loop = (
         results["methods"][f"{REFINED}, raw"],
+        results["methods"][f"{REFINED}, planner"],
         results["methods"][f"{REFINED}, live retry loop"],
     )
     if found["hits"] > 0 or reached:
+        # Judged on the planner's protocol: refinement only steers, and ruckig and python-fcl
+        # check every refined candidate before it is thrown (the planner's contract); the raw
+        # protocol's count is reported beside it.
         rows.append(
             Claim(
                 f"(this stack's target) where the target is reachable: ≥ 8 of {n} GPN + "
-                "refinement throws hit, and the live retry loop hits within 3 attempts",
-                f"GPN + refinement {refined['hits']} of {refined['thrown']}; retry loop: "
+                "refinement throws hit (refined, then checked by ruckig and python-fcl as the "
+                "planner does), and the live retry loop hits within 3 attempts",
+                f"GPN + refinement {refined_checked['hits']} of {refined_checked['thrown']} "
+                f"(raw, unchecked: {refined['hits']} of {refined['thrown']}); retry loop: "
                 + (
                     f"hit on attempt {refined_loop['hit_attempt']}"
                     if refined_loop["hit_attempt"]
                     else f"no hit in {RETRY_ATTEMPTS}"
                 ),
-                refined["hits"] >= 0.8 * n
+                refined_checked["hits"] >= 0.8 * n
                 and refined_loop["hit_attempt"] is not None
                 and refined_loop["hit_attempt"] <= 3,
-                f"the raw refined samples know the wall but the refiner's clearance steps do not "
-                f"lift them over it ({refined['avoided']} of {refined['thrown']} avoided it); "
-                "filtered by ruckig and fcl (the planner protocol), "
-                f"{results['methods'][f'{REFINED}, planner']['hits']} of "
-                f"{results['methods'][f'{REFINED}, planner']['thrown']} hit",
+                (
+                    f"of the pool the planner draws ({refined_checked['thrown']} thrown), too "
+                    "few refined candidates pass ruckig and python-fcl: the refiner's steps and "
+                    "arc lift do not get enough of the GPN's throws over the wall within the "
+                    "joint limits (python benchmarks/wall_lift.py)"
+                )
+                if refined_checked["hits"] < 0.8 * n
+                else "the live retry loop did not hit within 3 attempts",
             )
         )
     for label, data in results["methods"].items():

@@ -109,8 +109,8 @@ def run(ctx: Context) -> dict:
 
 
 def _points(points: np.ndarray) -> str:
-    """'(x, y), (x, y)' in m, or 'no target' for none."""
-    return ", ".join(f"({x:.2f}, {y:.2f})" for x, y in points) or "no target"
+    """'(x, y), (x, y)' in m."""
+    return ", ".join(f"({x:.2f}, {y:.2f})" for x, y in points)
 
 
 def _tau_index(ctx: Context, tau: float = 0.2) -> int:
@@ -207,9 +207,11 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
             ),
             f"refined throws land on the target when they fly, but {1 - refined_free:.0%} of "
             f"the retimable ones collide with the robot itself or the floor (raw: no fcl "
-            f"filter), and none is retimable and free at {_points(stuck)}; so with no "
-            f"obstacles only {open_hits[REFINED]:.0%} of targets get one within {tau:g} m; the "
-            f"landing projection on flow's samples (flow+P), closer to the data, has "
+            f"filter)"
+            + (f", and none is retimable and free at {_points(stuck)}" if len(stuck) else "")
+            + f"; so with no obstacles only {open_hits[REFINED]:.0%} of targets get one within "
+            f"{tau:g} m; the landing projection on flow's samples (flow+P), closer to the data, "
+            "has "
             f"{raw[PROJECTED_FLOW][:, k_low, tight].mean():.2f} at k = {s.ks[k_low]}, "
             f"τ = {s.taus[tight]:g}",
         )

@@ -26,7 +26,8 @@ class ConditionalSampler(Protocol):
 
 
 class RefinedSampler:
-    """Samples of `sampler`, each refined onto its condition by `CandidateRefiner`.
+    """Samples of `sampler`, each refined onto its condition by `CandidateRefiner` (beside it
+    where a ball cannot touch down on it clear of the robot's pedestal).
 
     Args:
         sampler: the model (or baseline) whose samples are refined.

@@ -104,7 +104,8 @@ class ArmClient:
                 "no driver status yet" if status is None else f"no driver status for {silent:.1f} s"
             )
         if status.state != DriverState.IDLE:
-            raise CommandRefusedError(f"the driver is {status.state}: {status.reason}")
+            why = f": {status.reason}" if status.reason else ""
+            raise CommandRefusedError(f"the driver is {status.state}{why}")
         if abort is not None and abort.is_set():
             raise CommandRefusedError("aborted before the throw was sent")
         self._throws.put(messages.encode(throw_command(throw_id, trajectory, release_time)))

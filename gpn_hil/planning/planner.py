@@ -39,6 +39,7 @@ nothing from failures (the paper, and the loop before issue #16).
 from __future__ import annotations
 
 import hashlib
+import logging
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
@@ -55,6 +56,8 @@ from gpn_hil.planning.evidence import Evidence
 from gpn_hil.planning.refine import CandidateRefiner
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
+
+logger = logging.getLogger(__name__)
 
 # What `RetryLoop.execute` returns: (throw id, outcome, observed landing or None, reason).
 Execution = tuple[int, AttemptOutcome, np.ndarray | None, str]
@@ -198,7 +201,8 @@ class CandidatePlanner:
 
         Args:
             target: (2,) where the ball should land by the forward model, m; refined
-                candidates are moved onto it.
+                candidates are moved onto it, or onto the nearest point beside it where a ball
+                can touch down clear of the robot's pedestal (`CandidateRefiner.touchdown`).
             condition: (2,) what the generative model is asked for, m.
             obstacles: the known boxes (fcl-checked; the refinement steers clear of them).
             excluded: keys (`policy_key`) of candidates that failed; the ones that fail here
@@ -240,8 +244,20 @@ class CandidatePlanner:
                 refinement = self.refiner.refine(policies, target, avoid)
                 refining += time.perf_counter() - started
                 policies, predicted = refinement.policies, refinement.landing
-                error = np.where(np.isfinite(refinement.error), refinement.error, np.inf)
-                # Within the refiner's tolerance every candidate is on the target: try first
+                beside = float(np.linalg.norm(refinement.touchdown - target))
+                if beside > 1e-3:
+                    logger.info(
+                        "no ball touches down at (%.2f, %.2f) clear of the pedestal: aiming "
+                        "%.1f cm beside it, at (%.2f, %.2f)",
+                        *target,
+                        100 * beside,
+                        *refinement.touchdown,
+                    )
+                # Off the refiner's touchdown point: the target, or the nearest point beside it
+                # where a ball can touch down clear of the robot's own body.
+                off = np.linalg.norm(predicted - refinement.touchdown, axis=1)
+                error = np.where(np.isfinite(off), off, np.inf)
+                # Within the refiner's tolerance every candidate is on that point: try first
                 # those the proxies find clear and in range, and of them the least changed.
                 doubtful = (refinement.clearance < 0) | ~refinement.in_range
                 ranking = np.lexsort(

@@ -29,19 +29,40 @@ still moved:
   way over the top or round the side;
 - and the arm: spheres covering the collision shapes of the moving links and the held ball, on
   the link frames at a few times of the Eq. 3 cubic and of the follow-through;
-- unless `avoid_body=False`, and whether or not obstacles are known, the robot's own torso
-  and pedestal, against the arm's spheres (the pairs the collision check reports) and the
-  ball's flight: each hull as a few supporting planes (`supporting_planes`), whose largest
-  distance is a lower bound of the true one. The GPN's raw samples swing the upper elbow into
-  the torso and throw the ball into the pedestal; refined with this, 78.8 % of the projected
-  GPN's grid samples are fcl-free, against 64.0 % without (`benchmarks/gpn_feasibility.py
-  --refine`). It costs time: refining 64 flow samples with no obstacles took 12.9 ms median,
-  against 4.7 ms without it, in one session of `benchmarks/refine_speed.py` on this tree and
-  the one before; so the live planner, whose candidates python-fcl filters anyway, leaves it
-  off (`CandidatePlanner`). The arm's links against each other are left out: on every
-  repertoire throw (all fcl-free) some sphere of a link overlaps one of a link two joints away
-  (the upper elbow's and the upper forearm's), so sphere pairs cannot tell a folded elbow
-  from a contact.
+- unless `avoid_body=False`, and whether or not obstacles are known, the robot's own torso and
+  pedestal, against the arm's spheres (the pairs the collision check reports) and the ball's
+  flight: each hull as a few supporting planes (`supporting_planes`), whose largest distance is a
+  lower bound of the true one. The GPN's raw samples swing the upper elbow into the torso and
+  throw the ball into the pedestal; refined with this, 78.8 % of the projected GPN's grid samples
+  were fcl-free, against 64.0 % without, and 86.4 % with the touchdown point below as well
+  (`benchmarks/gpn_feasibility.py --refine`). It costs time: refining 64 flow samples with no
+  obstacles took 12.9 ms median, against 4.7 ms without it, in one session of
+  `benchmarks/refine_speed.py` on this tree and the one before; so the live planner, whose
+  candidates python-fcl filters anyway, leaves it off (`CandidatePlanner`). The arm's links
+  against each other are left out: on every repertoire throw (all fcl-free) some sphere of a link
+  overlaps one of a link two joints away (the upper elbow's and the upper forearm's), so sphere
+  pairs cannot tell a folded elbow from a contact.
+
+A gradient step cannot take a flight from one side of a thin wall to the other: the clearance
+of a path through the wall grows as the path moves over it, but the landing, held fixed, keeps
+it low. So a throw whose flight those steps leave in a known box is *lifted*: the
+drag-free throws from its release point to the target are the family v*(t) = ((c − p_xy) / t,
+g t / 2 − h / t) in the flight time t (`gpn_hil.throw.landing_projection`), and the nearest t of
+`LIFT_FACTORS` × its own whose arc clears every box, with joint velocities inside the limits by
+the least change J Δθ̇ = v*(t) − v (weighted by each joint's limit), replaces it; the landing
+steps then put it back on the target. Most such arcs need more joint speed than Baxter's
+limits give from the throw's own release pose (1.5 rad/s at the shoulder and elbow); clamped,
+they land short, and the landing steps move the release pose, so lift and landing alternate for
+`lift_rounds` rounds, then the null-space steps run again; a lifted candidate is kept where it
+ends clearer than it was, no farther off the target and in range if it was. On Experiment 4's
+wall (1.84 m tall, between the robot and the target), of 192 GPN samples refined, 42 pass
+ruckig and python-fcl on the target with 5 rounds, against 5 without the lift, at 264 against
+86 ms (`python benchmarks/wall_lift.py`).
+
+A target where no ball can touch down (its centre within `touchdown_clearance` of the robot's
+pedestal, as at three of Experiment 1's grid targets) is refined toward the nearest point where
+one can (`CandidateRefiner.touchdown`); `Refinement.error` stays the distance to the target
+asked for.
 
 These are proxies that only steer: python-fcl on ruckig's retimed trajectory stays the check
 (`gpn_hil.planning.planner.CandidatePlanner`).
@@ -58,7 +79,7 @@ Gauss–Newton step needs one, so the method sets the cost of refining.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -89,6 +110,10 @@ _MIN_ROOT = 1e-9
 _HULL_MERGE_DEG = 25.0
 # Points of the ball's flight checked against the robot's own hulls.
 _BODY_FLIGHT_POINTS = 33
+# Flight times the arc lift tries (`CandidateRefiner._lift`), as multiples of a blocked throw's
+# own, nearest first: higher arcs mostly (a wall stands on the floor), flatter ones for a box
+# overhead.
+LIFT_FACTORS = (1.15, 0.87, 1.3, 1.5, 0.75, 1.75, 2.0, 2.3, 2.6, 3.0)
 # Follow-through samples, as θ_T + k T θ̇_T: a linear deceleration to rest over T is at
 # θ_T + 3/8 T θ̇_T halfway and at θ_T + 1/2 T θ̇_T at the end.
 _FOLLOW_THROUGH = (0.375, 0.5)
@@ -103,6 +128,8 @@ class Refinement:
         landing: (N, 2) their drag-free forward-model landing, m.
         error: (N,) distance from `landing` to the target, m.
         start_error: (N,) that distance before refinement, m.
+        touchdown: (2,) where refinement aimed the landing, m: the target, unless a ball could
+            not touch down there clear of the robot's own body (`CandidateRefiner.touchdown`).
         clearance: (N,) smallest proxy distance between the ball (in flight or held) or the
             arm's spheres and any known box, m; negative where the proxy penetrates; +inf
             without obstacles. Refinement aims for at least the refiner's `margin`.
@@ -121,6 +148,7 @@ class Refinement:
     landing: np.ndarray
     error: np.ndarray
     start_error: np.ndarray
+    touchdown: np.ndarray
     clearance: np.ndarray
     body_clearance: np.ndarray
     in_range: np.ndarray
@@ -177,6 +205,9 @@ class _Hull:
         name: the link. normals: (K, 3) unit normals. offsets: (K,) supports, m: a point x is
             inside where normals x ≤ offsets. arm: (S,) whether the arm's sphere s may not touch
             it (the pairs the collision check reports). low, high: (3,) its bounding box, m.
+        side_normals, side_offsets: (J, 3), (J,) every face of the hull whose normal is within
+            60° of the floor's plane, unmerged: where a ball on the floor meets it
+            (`CandidateRefiner.touchdown`; a merged plane can stand 10 cm out from a face there).
     """
 
     name: str
@@ -185,6 +216,8 @@ class _Hull:
     arm: np.ndarray
     low: np.ndarray
     high: np.ndarray
+    side_normals: np.ndarray
+    side_offsets: np.ndarray
 
     def box_distance(self, points: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
         """(...) distance of spheres (centres (..., 3), radii broadcastable to (...)) from the
@@ -233,9 +266,20 @@ def _robot_body(model: BaxterModel, sphere_links: tuple[str, ...]) -> tuple[_Hul
         pose = kinematics.link_pose(shape.link) @ shape.origin
         world = shape.vertices @ pose[:3, :3].T + pose[:3, 3]
         normals, offsets = supporting_planes(world, _HULL_MERGE_DEG)
+        faces, supports = supporting_planes(world, 0.0)
+        side = np.linalg.norm(faces[:, :2], axis=1) > 0.5
         checked = np.array([not geometry.is_allowed(link, shape.link) for link in sphere_links])
         hulls.append(
-            _Hull(shape.link, normals, offsets, checked, world.min(axis=0), world.max(axis=0))
+            _Hull(
+                shape.link,
+                normals,
+                offsets,
+                checked,
+                world.min(axis=0),
+                world.max(axis=0),
+                faces[side],
+                supports[side],
+            )
         )
     return tuple(hulls)
 
@@ -392,6 +436,16 @@ class CandidateRefiner:
             follow-through adds two more places).
         avoid_body: steer clear of the robot's own torso and pedestal as well (else
             `Refinement.body_clearance` is +inf and the body is left to python-fcl).
+        touchdown_clearance: how far beyond the ball's radius its centre must be from the
+            robot's own torso and pedestal when it touches down, m: a target nearer is moved
+            out to that distance (`touchdown`). Two of Experiment 1's grid targets lie on the
+            line of the pedestal's back face: no refined GPN sample thrown at them was
+            fcl-free, and 9 and 10 of 10 were when thrown 6 cm out (a probe);
+            `benchmarks/gpn_feasibility.py --refine` measures the whole grid.
+        lift_rounds: rounds of the arc lift and the landing steps for flights the null-space
+            steps leave in a known box (0: none). On Experiment 4's wall, of 192 GPN samples
+            refined, 19 pass ruckig and python-fcl after 1 round, 35 after 3, 42 after 5 and
+            44 after 8 (`python benchmarks/wall_lift.py`).
 
     Raises:
         ValueError: a setting out of its range.
@@ -413,19 +467,26 @@ class CandidateRefiner:
         flight_segments: int = 16,
         arm_phases: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0),
         avoid_body: bool = True,
+        lift_rounds: int = 5,
+        touchdown_clearance: float = 0.03,
     ) -> None:
-        if iterations < 1 or clearance_iterations < 0 or flight_segments < 1:
-            raise ValueError("iterations and flight_segments must be ≥ 1, clearance steps ≥ 0")
+        if iterations < 1 or clearance_iterations < 0 or flight_segments < 1 or lift_rounds < 0:
+            raise ValueError(
+                "iterations and flight_segments must be ≥ 1, clearance steps and lift rounds ≥ 0"
+            )
         if not (tolerance > 0 and max_step > 0 and clearance_step > 0):
             raise ValueError("tolerance, max_step and clearance_step must be > 0")
         if not (damping >= 0 and 0 <= box_margin < 0.5):
             raise ValueError("damping must be ≥ 0 and box_margin in [0, 0.5)")
-        if min(margin, body_margin, range_margin) < 0 or not all(0 < s <= 1 for s in arm_phases):
+        if min(margin, body_margin, range_margin, touchdown_clearance) < 0 or not all(
+            0 < s <= 1 for s in arm_phases
+        ):
             raise ValueError("margins must be ≥ 0 and arm phases in (0, 1]")
         self.model = model
         self.iterations, self.tolerance, self.damping = iterations, tolerance, damping
         self.max_step, self.margin, self.range_margin = max_step, margin, range_margin
         self.body_margin = body_margin
+        self.lift_rounds, self.touchdown_clearance = lift_rounds, touchdown_clearance
         self.clearance_iterations, self.clearance_step = clearance_iterations, clearance_step
         # The chain of `ArmKinematics.joint_steps` with each joint's Rodrigues terms folded into
         # constants, as `gpn_hil.throw.torch_model` does: T_i Rot(a_i, q) = F_i + sin q F_i K_i
@@ -458,7 +519,9 @@ class CandidateRefiner:
         self._links = robot_geometry(model).kinematics
         self._link_axes = self._links.joint_axes  # (7, 3), each in its joint's frame
         self._sphere_driver, self._sphere_center, self._sphere_radius, covered = _arm_spheres(model)
-        self._body = _robot_body(model, covered) if avoid_body else ()
+        # No ball touches down at the hulls (`touchdown`), whether or not they are steered by.
+        self._hulls = _robot_body(model, covered)
+        self._body = self._hulls if avoid_body else ()
         # Per joint, a sphere bounding the spheres it moves (in its frame): a cheap first look.
         members = [self._sphere_driver == joint for joint in range(7)]
         group_center = np.array([self._sphere_center[m].mean(axis=0) for m in members])
@@ -794,6 +857,85 @@ class CandidateRefiner:
         )
         return clearance, _Residuals(row, self.margin - pair[short], gradient)
 
+    def _lift(
+        self, policies: np.ndarray, state: _State, target: np.ndarray, boxes: _Boxes
+    ) -> np.ndarray:
+        """Give throws whose flight runs into a box the nearest arc to `target` that clears it.
+
+        For each candidate whose ball flight (the polyline of `_ball_clearance`) comes closer
+        than `margin` to a box, the flight times `LIFT_FACTORS` × its own are tried in order:
+        the release point p stays, the velocity becomes v*(t) (drag-free onto the target), and
+        the joint velocities take the least change that gives it, J Δθ̇ = v*(t) − v with J the
+        (3, 7) release-velocity Jacobian and each joint weighted by its limit squared. The first
+        t whose arc clears every box by `margin` with every θ̇ inside the box is taken; where
+        none is inside, the clear one needing the least overshoot, clamped at the limits.
+        `policies` is changed in place.
+
+        Args:
+            policies: (n, 15) candidates; state: their `_State`; target: (2,) m.
+
+        Returns:
+            (L,) indices of the lifted candidates (their state is stale: re-evaluate them).
+        """
+        clearance, _ = self._ball_clearance(state, boxes, False)
+        blocked = np.flatnonzero(clearance < self.margin)
+        if not len(blocked):
+            return blocked
+        factors = np.asarray(LIFT_FACTORS)
+        count, tries = len(blocked), len(factors)
+        position = state.position[blocked]  # (L, 3)
+        velocity = state.velocity[blocked]
+        height = np.maximum(position[:, 2] - self.ball_radius, 1e-3)
+        flight = state.flight[blocked, None] * factors  # (L, F)
+        goal = np.concatenate(
+            [
+                (target - position[:, None, :2]) / flight[..., None],
+                (self.gravity * flight / 2 - height[:, None] / flight)[..., None],
+            ],
+            axis=-1,
+        )  # (L, F, 3)
+        # Without gradients `_ball_clearance` reads only the release position, velocity and
+        # flight time: the derivative fields of these repeated states are left as they were.
+        arcs = replace(
+            state.take(np.repeat(blocked, tries)),
+            velocity=goal.reshape(-1, 3),
+            flight=flight.reshape(-1),
+        )
+        clear = (self._ball_clearance(arcs, boxes, False)[0] >= self.margin).reshape(count, tries)
+        jacobian = state.d_velocity[blocked][:, :, VELOCITIES]  # (L, 3, 7): v = J θ̇
+        low, high = self.lower[VELOCITIES], self.upper[VELOCITIES]
+        start = policies[blocked][:, VELOCITIES]
+        rate = start[:, None] + self._velocity_change(
+            jacobian[:, None], goal - velocity[:, None], np.ones((count, tries, 7))
+        )  # (L, F, 7)
+        overshoot = np.maximum(rate / high, rate / low).max(axis=-1)  # ≤ 1: inside the box
+        inside = clear & (overshoot <= 1.0)
+        first = np.where(inside.any(axis=1), inside.argmax(axis=1), -1)
+        fallback = np.where(clear, overshoot, np.inf).argmin(axis=1)
+        choice = np.where(first >= 0, first, fallback)
+        chosen = clear[np.arange(count), choice]
+        rows, goal = blocked[chosen], goal[np.arange(count), choice][chosen]
+        jacobian, rate = jacobian[chosen], start[chosen]
+        # Joints the arc needs past their limit are held there and the others make up the rest.
+        free = np.ones_like(rate)
+        for _ in range(3):
+            residual = goal - (jacobian @ rate[..., None])[..., 0]
+            rate = rate + self._velocity_change(jacobian, residual, free)
+            free = free * ((rate > low) & (rate < high))
+            rate = np.clip(rate, low, high)
+        policies[rows, VELOCITIES] = rate
+        return rows
+
+    def _velocity_change(
+        self, jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray
+    ) -> np.ndarray:
+        """(..., 7) least change of the joint velocities, each weighted by its limit squared (a
+        joint with `free` 0 held), that changes J θ̇ by `residual` (..., 3); J (..., 3, 7)."""
+        limit = np.maximum(np.abs(self.lower[VELOCITIES]), np.abs(self.upper[VELOCITIES]))
+        weighted = jacobian * (free * limit**2)[..., None, :]  # J W
+        gram = weighted @ np.swapaxes(jacobian, -1, -2) + 1e-9 * np.eye(3)
+        return (np.swapaxes(weighted, -1, -2) @ np.linalg.solve(gram, residual[..., None]))[..., 0]
+
     def _arm_places(self, policies: np.ndarray) -> _ArmPlaces:
         """The arm's spheres at the places of the Eq. 3 cubic and of the follow-through."""
         n = len(policies)
@@ -986,6 +1128,43 @@ class CandidateRefiner:
         """(n,) whether a candidate falls short of a margin the null-space steps aim for."""
         return (clearance < self.margin) | (body < self.body_margin) | (slack < self.range_margin)
 
+    def _steer(
+        self, refined: np.ndarray, state: _State, target: np.ndarray, boxes: _Boxes | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The null-space steps toward the margins, then the landing steps on what moved;
+        `refined` and `state` are changed in place.
+
+        Returns:
+            (n,) clearance from the boxes, m, (n,) from the robot's own hulls, m, and (n,) the
+            range slack, rad, as `_clearance`, after the steps.
+        """
+        clearance, body, slack, residuals = self._clearance(
+            refined, state, boxes, self.clearance_iterations > 0
+        )
+        short = self._short(clearance, body, slack)
+        rows, sub = np.arange(len(refined)), state
+        moved = np.flatnonzero(short) if self.clearance_iterations else rows[:0]
+        for iteration in range(self.clearance_iterations):
+            if not short.any():
+                break
+            rows, sub, residuals = rows[short], sub.take(short), residuals.of(short)
+            refined[rows] = self._constrained_step(refined[rows], sub, target, residuals)
+            if iteration + 1 == self.clearance_iterations:
+                break  # the moved rows are checked again after the landing correction
+            sub = self._evaluate(refined[rows])
+            clear, own, room, residuals = self._clearance(refined[rows], sub, boxes, True)
+            clearance[rows], body[rows], slack[rows] = clear, own, room
+            short = self._short(clear, own, room)
+        if len(moved):
+            # What the constrained steps left off the target goes back on.
+            again, sub, _ = self._land(refined[moved], target, self.iterations)
+            refined[moved] = again
+            state.put(moved, sub)
+            clearance[moved], body[moved], slack[moved], _ = self._clearance(
+                again, sub, boxes, False
+            )
+        return clearance, body, slack
+
     def clearance(
         self, policies: np.ndarray, obstacles: tuple[BoxObstacle, ...] | list[BoxObstacle]
     ) -> np.ndarray:
@@ -1022,6 +1201,39 @@ class CandidateRefiner:
 
     # -- the whole ---------------------------------------------------------------------------
 
+    def touchdown(self, target: np.ndarray) -> np.ndarray:
+        """Where refinement aims the landing for `target`: the target itself, or, where a ball
+        touching down there (its centre one radius above the floor) would be within
+        `touchdown_clearance` of the robot's own pedestal, the point pushed out along the
+        floor across the hull's side face that is nearest by its plane, to that clearance. The
+        plane distance is a lower bound of the distance to the hull, so near its edges the
+        push can be a little longer than the least one.
+
+        Args:
+            target: (2,) m.
+
+        Returns:
+            (2,) m.
+        """
+        point = np.array([*np.asarray(target, float), self.ball_radius])
+        reach = self.ball_radius + self.touchdown_clearance
+        for _ in range(len(self._hulls) + 1):  # a push off one hull may land on another
+            pushed = False
+            for hull in self._hulls:
+                if hull.low[2] > reach:
+                    continue  # above a ball on the floor (the torso)
+                # Its sides only: a ball on the floor is never pushed out through the bottom.
+                faces = hull.side_normals @ point - hull.side_offsets
+                face = int(faces.argmax())
+                deficit = reach - float(faces[face])
+                if deficit > 0:
+                    across = hull.side_normals[face, :2]
+                    point[:2] += across * (deficit + 1e-6) / float(across @ across)
+                    pushed = True
+            if not pushed:
+                break
+        return point[:2]
+
     def refine(
         self,
         policies: np.ndarray,
@@ -1037,7 +1249,7 @@ class CandidateRefiner:
 
         Returns:
             `Refinement`, row for row. A candidate comes back as it came, clipped into the box,
-            where its refinement would be non-finite, land farther from the target than it
+            where its refinement would be non-finite, land farther from its touchdown point than it
             started (beyond `tolerance`), or leave the joint range, touch a box or touch the
             robot's own body by the proxies where the start did not.
 
@@ -1052,38 +1264,43 @@ class CandidateRefiner:
                 f"{target.shape}"
             )
         boxes = self._boxes(tuple(obstacles)) if obstacles else None
+        point = self.touchdown(target)
         clipped = np.clip(start, self.lower, self.upper)
-        refined, state, initial = self._land(clipped, target, self.iterations)
-        start_error = np.linalg.norm(initial.landing - target, axis=1)
-        clearance, body, slack, residuals = self._clearance(
-            refined, state, boxes, self.clearance_iterations > 0
-        )
-        short = self._short(clearance, body, slack)
-        rows, sub = np.arange(len(start)), state
-        moved = np.flatnonzero(short) if self.clearance_iterations else rows[:0]
-        for iteration in range(self.clearance_iterations):
-            if not short.any():
-                break
-            rows, sub, residuals = rows[short], sub.take(short), residuals.of(short)
-            refined[rows] = self._constrained_step(refined[rows], sub, target, residuals)
-            if iteration + 1 == self.clearance_iterations:
-                break  # the moved rows are checked again after the landing correction
-            sub = self._evaluate(refined[rows])
-            clear, own, room, residuals = self._clearance(refined[rows], sub, boxes, True)
-            clearance[rows], body[rows], slack[rows] = clear, own, room
-            short = self._short(clear, own, room)
-        if len(moved):
-            # What the constrained steps left off the target goes back on.
-            again, sub, _ = self._land(refined[moved], target, self.iterations)
-            refined[moved] = again
-            state.put(moved, sub)
-            clearance[moved], body[moved], slack[moved], _ = self._clearance(
-                again, sub, boxes, False
-            )
-        error = np.linalg.norm(state.landing - target, axis=1)
-        bad = ~np.isfinite(refined).all(axis=1) | ~(
-            error <= np.maximum(start_error, self.tolerance)
-        )
+        refined, state, initial = self._land(clipped, point, self.iterations)
+        start_off = np.linalg.norm(initial.landing - point, axis=1)
+        clearance, body, slack = self._steer(refined, state, point, boxes)
+        if boxes is not None and self.lift_rounds:
+            # Flights the null-space steps left in a box: over it by a higher arc, then the
+            # same steps again; taken where that ends clearer.
+            blocked = np.flatnonzero(self._ball_clearance(state, boxes, False)[0] < 0)
+            if len(blocked):
+                lifted, sub = refined[blocked], state.take(blocked)
+                moved = np.zeros(len(blocked), dtype=bool)
+                for _ in range(self.lift_rounds):
+                    rows = self._lift(lifted, sub, point, boxes)
+                    if not len(rows):
+                        break
+                    moved[rows] = True
+                    again, part, _ = self._land(lifted[rows], point, self.iterations)
+                    lifted[rows] = again
+                    sub.put(rows, part)
+                clear, own, room = self._steer(lifted, sub, point, boxes)
+                # Kept where it ends clearer, no farther off the touchdown point (beyond the
+                # tolerance) and in range wherever it was before.
+                before_off = np.linalg.norm(state.landing[blocked] - point, axis=1)
+                after_off = np.linalg.norm(sub.landing - point, axis=1)
+                better = (
+                    moved
+                    & (np.minimum(clear, own) > np.minimum(clearance, body)[blocked])
+                    & (after_off <= np.maximum(before_off, self.tolerance))
+                    & ((room >= 0) | (slack[blocked] < 0))
+                )
+                rows = blocked[better]
+                refined[rows] = lifted[better]
+                state.put(rows, sub.take(better))
+                clearance[rows], body[rows], slack[rows] = clear[better], own[better], room[better]
+        off = np.linalg.norm(state.landing - point, axis=1)
+        bad = ~np.isfinite(refined).all(axis=1) | ~(off <= np.maximum(start_off, self.tolerance))
         check = np.flatnonzero(bad | (slack < 0) | (clearance < 0) | (body < 0))
         if len(check):
             before = initial.take(check)
@@ -1099,14 +1316,14 @@ class CandidateRefiner:
             rows = check[revert]
             refined[rows] = clipped[rows]
             state.put(rows, before.take(revert))
-            error[rows] = start_error[rows]
             clearance[rows], body[rows], slack[rows] = clear[revert], own[revert], room[revert]
         change = np.sqrt(np.mean(((refined - start) / self.width) ** 2, axis=1))
         return Refinement(
             refined,
             state.landing.copy(),
-            error,
-            start_error,
+            np.linalg.norm(state.landing - target, axis=1),
+            np.linalg.norm(initial.landing - target, axis=1),
+            point,
             clearance,
             body,
             slack >= 0,

@@ -165,6 +165,11 @@ def supporting_planes(points: np.ndarray, merge_degrees: float) -> tuple[np.ndar
     """
     hull = ConvexHull(points)
     normals = hull.equations[:, :3]
+    if merge_degrees == 0:
+        # Every distinct face: coplanar triangles share a normal (to rounding).
+        planes = np.unique(np.round(normals, 9), axis=0)
+        planes /= np.linalg.norm(planes, axis=1, keepdims=True)
+        return planes, (points @ planes.T).max(axis=0)
     corner = points[hull.simplices]  # (F, 3, 3)
     area = np.linalg.norm(
         np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0]), axis=1

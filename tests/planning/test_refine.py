@@ -58,20 +58,28 @@ def checked(model, policies: np.ndarray, obstacles: tuple[BoxObstacle, ...]) -> 
     return clear
 
 
-def wall_across(forward, policies: np.ndarray, target: np.ndarray) -> BoxObstacle:
-    """A 5 cm wall across the robot–target line at 3/4 of the way, 5 cm taller than the median
-    height at which the policies' flights cross there: most hit it, and most could clear it."""
+def wall_across(
+    forward,
+    policies: np.ndarray,
+    target: np.ndarray,
+    at: float = 0.75,
+    above: float = 0.05,
+    half_width: float = 0.6,
+) -> BoxObstacle:
+    """A 5 cm wall across the robot–target line at `at` of the way, `above` taller than the
+    median height at which the policies' flights cross there (by default most hit it, and most
+    could clear it)."""
     target = np.asarray(target, float)
     direction = target / np.linalg.norm(target)
-    at = 0.75 * np.linalg.norm(target)
+    at = at * np.linalg.norm(target)
     flights = forward.ball_waypoints(forward.predict(policies), 128)
     along = flights[..., :2] @ direction
     heights = [np.interp(at, a, f[:, 2]) for a, f in zip(along, flights, strict=True)]
-    top = float(np.median(heights)) + 0.05
+    top = float(np.median(heights)) + above
     return BoxObstacle(
         "wall",
         (*(at * direction), top / 2),
-        (0.025, 0.6, top / 2),
+        (0.025, half_width, top / 2),
         float(np.arctan2(direction[1], direction[0])),
     )
 
@@ -172,6 +180,22 @@ def test_refinement_takes_the_flight_over_a_known_wall(
     assert checked(model, blind.policies, (wall,)).sum() < passed.sum()
 
 
+def test_a_wall_too_tall_for_the_steps_is_cleared_by_a_higher_arc(
+    repertoire, forward, model
+) -> None:
+    # A 3 m wide wall halfway out, 0.3 m above the median flight: the null-space steps, which
+    # hold the landing, get few flights over it; the lift's higher arcs get more.
+    target = np.array((2.0, -1.5))
+    start = nearby(repertoire, target, 48)
+    wall = wall_across(forward, start, target, at=0.5, above=0.3, half_width=1.5)
+    assert not checked(model, start, (wall,)).any()
+    passed = {}
+    for rounds in (0, 5):
+        refined = CandidateRefiner(model, lift_rounds=rounds).refine(start, target, (wall,))
+        passed[rounds] = checked(model, refined.policies, (wall,)) & (refined.error <= 0.01)
+    assert passed[5].sum() >= max(8, 2 * passed[0].sum())
+
+
 def first_collisions(model, policies: np.ndarray) -> list[str]:
     """Per policy: 'refused', 'free' or the other side of its first fcl collision."""
     throws = ThrowRetimer(model).retime_many(policies)
@@ -215,12 +239,36 @@ def test_refinement_keeps_the_arm_off_its_torso(refiner, model, projected_gpn_sa
     assert (body >= 0).mean() >= 0.9
 
 
+def test_a_target_at_the_pedestal_is_aimed_where_a_ball_can_touch_down(refiner, model) -> None:
+    # (−0.50, −0.20) is a grid target at the pedestal's back face (x = −0.50): a ball landing
+    # on it would touch the pedestal. Its touchdown point is pushed out behind the face, and
+    # the refined throws land there, fcl-free.
+    target = np.array((-0.50, -0.20))
+    point = refiner.touchdown(target)
+    reach = model.ball_radius + refiner.touchdown_clearance
+    assert point[0] <= -0.50 - reach + 1e-3 and point[1] == pytest.approx(target[1])
+    np.testing.assert_array_equal(refiner.touchdown(point), point)  # clear: left where it is
+    np.testing.assert_array_equal(refiner.touchdown(np.array(TARGETS[0])), TARGETS[0])
+    samples = load_sampler(shipped.GPN_PROJECTION).sample(target[None], 10, seed=0).policies[0]
+    refined = refiner.refine(samples, target)
+    np.testing.assert_array_equal(refined.touchdown, point)
+    assert first_collisions(model, refined.policies).count("free") >= 8
+    np.testing.assert_allclose(refined.error, np.linalg.norm(point - target), atol=2e-3)
+
+
 def test_the_body_can_be_left_to_fcl(model, projected_gpn_samples) -> None:
     samples, targets = projected_gpn_samples
     blind = CandidateRefiner(model, avoid_body=False)
     refined = blind.refine(samples[0], targets[0])
     assert np.isinf(refined.body_clearance).all()
     assert np.isinf(blind.body_clearance(samples[0])).all()
+
+
+def test_settings_out_of_range_are_refused(model) -> None:
+    with pytest.raises(ValueError, match="lift rounds"):
+        CandidateRefiner(model, lift_rounds=-1)
+    with pytest.raises(ValueError, match="margins"):
+        CandidateRefiner(model, touchdown_clearance=-0.01)
 
 
 def test_refine_checks_shapes(refiner) -> None:
