@@ -4,6 +4,7 @@ emulator's driver process, and a backend that fails mid-throw."""
 from __future__ import annotations
 
 import threading
+from functools import partial
 
 import numpy as np
 import pytest
@@ -12,7 +13,13 @@ from gpn_hil import shipped
 from gpn_hil.drivers.server import DriverServer
 from gpn_hil.hil.stack import free_port, running
 from gpn_hil.interface import messages
-from gpn_hil.interface.arm import ArmDriver, DriverState, ExecutionReport, Monitor
+from gpn_hil.interface.arm import (
+    ArmDriver,
+    DriverState,
+    ExecutionOutcome,
+    ExecutionReport,
+    Monitor,
+)
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.conformance import DriverUnderTest, wait_until
 from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
@@ -101,3 +108,54 @@ def test_a_backend_that_fails_mid_throw_still_answers_and_holds(model, test_thro
             stop.set()
             serving.join(timeout=10)
             server.close()
+
+
+class InstantBackend(FailingBackend):
+    """A backend whose throws complete at once, so the next can follow straight away."""
+
+    backend = "instant"
+
+    def execute(
+        self, throw_id: int, trajectory: JointTrajectory, release_time: float, monitor: Monitor
+    ) -> ExecutionReport:
+        return ExecutionReport(ExecutionOutcome.COMPLETED, "", release_time)
+
+
+def test_the_driver_is_idle_before_its_result_is_out(model, test_throw) -> None:
+    """A client may send its next throw as soon as it has a result: by then the driver's status
+    must say idle. One subscriber on both keys sees them in the order they were sent."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    stop = threading.Event()
+    seen: list[tuple[str, str]] = []
+
+    def record(sample) -> None:
+        key = str(sample.key_expr)
+        if key == messages.DRIVER_STATUS_KEY:
+            status = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/DriverStatus")
+            seen.append(("status", str(status.state)))
+        elif key == messages.EXECUTION_KEY:
+            seen.append(("result", ""))
+
+    with open_session(listen=[endpoint]) as served, open_session(connect=[endpoint]) as session:
+        server = DriverServer(InstantBackend(model), served)
+        serving = threading.Thread(target=server.serve, args=(stop,), daemon=True)
+        serving.start()
+        subscriber = session.declare_subscriber("robot/*", record)
+        try:
+            with DriverUnderTest(session, test_throw, model.limits) as driver:
+                assert wait_until(lambda: driver.state == DriverState.IDLE, 60)
+                for _ in range(3):
+                    throw_id = driver.send_throw()
+                    assert wait_until(partial(driver.result_for, throw_id), 60)
+                    assert driver.result_for(throw_id).outcome == "completed"
+        finally:
+            subscriber.undeclare()
+            stop.set()
+            serving.join(timeout=10)
+            server.close()
+    results = [i for i, (kind, _) in enumerate(seen) if kind == "result"]
+    assert len(results) == 3, seen
+    for index in results:
+        statuses = [state for kind, state in seen[:index] if kind == "status"]
+        assert statuses[-1] == DriverState.IDLE, seen[: index + 1]
+        assert DriverState.EXECUTING in statuses, seen[: index + 1]
