@@ -22,6 +22,14 @@ pytestmark = pytest.mark.slow
 COLLECT = [sys.executable, "-m", "gpn_hil.cli", "collect", "--quick"]
 
 
+def recorded_episodes(out: Path) -> int:
+    """Episodes the collection's manifest records (0 before it has one)."""
+    try:
+        return int(json.loads((out / "manifest.json").read_text())["counts"]["episodes"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     """A quick collection that was SIGKILLed after its first shard, then resumed."""
@@ -33,9 +41,11 @@ def dataset(tmp_path_factory) -> Path:
         stderr=subprocess.DEVNULL,
     )
     deadline = time.monotonic() + 900  # a hang guard, not a speed bound
-    while not (out / "shards" / "episodes_00000.npz").exists():
+    # Killed once the manifest records a shard: a shard's file is written before the manifest
+    # says so, and a kill between the two left the manifest at 0 episodes on a loaded machine.
+    while not recorded_episodes(out):
         assert first.poll() is None, "the collection ended before it could be interrupted"
-        assert time.monotonic() < deadline, "no shard written in time"
+        assert time.monotonic() < deadline, "no shard recorded in time"
         time.sleep(0.2)
     os.killpg(first.pid, signal.SIGKILL)
     first.wait()
