@@ -117,10 +117,10 @@ def _search(config: CollectConfig, engine: Engine, progress: bool) -> tuple[dict
             "the search found %d of %d requested throws", len(elites["policies"]), config.episodes
         )
     # Keep the requested number, spread over the archive: every k-th cell in cell order.
-    keep = np.linspace(
+    spread = np.linspace(
         0, len(elites["policies"]) - 1, min(config.episodes, len(elites["policies"]))
     )
-    keep = np.unique(np.round(keep).astype(int))
+    keep = np.unique(np.round(spread).astype(int))
     return {k: v[keep] for k, v in elites.items()}, stats
 
 

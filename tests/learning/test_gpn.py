@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -125,7 +126,14 @@ def test_flow_landing_is_the_forward_models_prediction(data, model, forward, tmp
     sampler = load_sampler(FlowTrainer(*data, SMALL_FLOW, model).save(tmp_path / "flow.pt"))
     samples = sampler.sample(data[1][:3], 20, seed=0)
     expected = forward.predict(samples.policies.reshape(-1, 15)).landing
+    # Predicted on first use (a refining planner never asks), of the policies as drawn: a
+    # caller that changes its policies in place first does not change their landing.
+    samples.policies[..., 7:14] *= 0.5
     np.testing.assert_allclose(samples.landing.reshape(-1, 2), expected)
+    assert samples.landing is samples.landing  # predicted once
+    fresh = sampler.sample(data[1][:3], 20, seed=0)
+    travelled = pickle.loads(pickle.dumps(fresh))  # to a worker, landing not yet made
+    np.testing.assert_allclose(travelled.landing.reshape(-1, 2), expected)
 
 
 def _landing_errors(samples, targets: np.ndarray, forward) -> np.ndarray:

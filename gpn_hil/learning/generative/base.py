@@ -569,20 +569,38 @@ class PolicyModelTrainer(ABC):
         self.epoch, self.updates, self.history = meta["epoch"], meta["updates"], meta["history"]
 
 
-@dataclass(frozen=True)
 class Samples:
     """Policies sampled for M conditions, n each.
 
     Attributes:
         policies: (M, n, 15), all inside Baxter's limits.
         landing: (M, n, 2) the landing point expected for each, m (the GPN's own landing head;
-            the forward model's prediction for families without one and for projected samples).
+            the forward model's prediction for families without one and for projected samples,
+            made on first use: a refining planner never asks, and predicting 64 took about
+            0.5 ms of the live flow model's 4 ms draw (`benchmarks/hil_latency.py`'s planning
+            line, one machine: sampling 4.6 ms median before, 3.9 ms after)).
         extrapolated: (M,) True where a condition lies outside the training landing area.
     """
 
-    policies: np.ndarray
-    landing: np.ndarray
-    extrapolated: np.ndarray
+    def __init__(
+        self,
+        policies: np.ndarray,
+        landing: np.ndarray | Callable[[], np.ndarray],
+        extrapolated: np.ndarray,
+    ) -> None:
+        """`landing`: the (M, n, 2) array, or a function that makes it when first asked for."""
+        self.policies, self.extrapolated = policies, extrapolated
+        self._landing = landing
+
+    @property
+    def landing(self) -> np.ndarray:
+        if callable(self._landing):
+            self._landing = self._landing()
+        return self._landing
+
+    def __reduce__(self):
+        # Pickled (to a worker process) with its landing made: a closure does not travel.
+        return (Samples, (self.policies, self.landing, self.extrapolated))
 
     def ranked(self, conditions: np.ndarray) -> np.ndarray:
         """(M, n) indices ordering each condition's samples by predicted landing error."""
@@ -679,13 +697,16 @@ class PolicySampler(ABC):
         if self.project:
             # The landing head (if any) described the unprojected proposal: predict afresh.
             policies, unit_landing = self._project(policies, np.repeat(conditions, n, axis=0)), None
+        landing: np.ndarray | Callable[[], np.ndarray]
         if unit_landing is None:
-            landing = self._forward_model.predict(policies, validate=False).landing
+            drawn = policies.copy()  # as drawn, whatever a caller does to `Samples.policies`
+
+            def landing() -> np.ndarray:
+                return self._forward_model.predict(drawn, validate=False).landing.reshape(m, n, 2)
+
         else:
-            landing = self.normalizer.landing_from_unit(unit_landing.astype(float))
-        return Samples(
-            policies.reshape(m, n, 15), landing.reshape(m, n, 2), self.is_extrapolation(conditions)
-        )
+            landing = self.normalizer.landing_from_unit(unit_landing.astype(float)).reshape(m, n, 2)
+        return Samples(policies.reshape(m, n, 15), landing, self.is_extrapolation(conditions))
 
     @property
     def _forward_model(self):

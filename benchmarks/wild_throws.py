@@ -1,0 +1,222 @@
+"""Throws that go wild through the Baxter wire: what the stack did on each, recorded as it ran.
+
+Runs one of `gpn-hil experiment 1r`'s stacks (default the POSITION + gap column, the one whose
+throws went 1 m off now and then) on Experiment 1's grid, seeds 0 … n − 1, one attempt each, and
+records per throw, from this process's session on the same router:
+
+- the landing error (the tracker's landing against the target) and the outcome;
+- the release's lateness (the driver's ExecutionResult.release_time against the command's);
+- the arm's joint velocity at release (emulator ground truth) against the command's, relative;
+- the JointCommand stream the driver sent the robot while the throw ran (`baxter_keys`'s
+  "command" key): the longest gap between two commands, and how many gaps exceeded twice the
+  command period.
+
+Then every throw that landed farther than `--wild` off (or not at all) is printed with those
+figures, beside the medians of the rest, so a wild throw can be told apart: a stalled stream,
+a late release, a wrong release velocity, or none of these (then the cause is elsewhere).
+
+`--load busy` runs two busy loops (`python -c "while True: pass"`) beside the stack while it
+throws, as a 2-core host busy with other work has. Each stack process's CPU use over the
+throws is printed too, as a share of one core (Linux: read from /proc).
+
+    python benchmarks/wild_throws.py [--column baxter+gap] [--throws 3] [--wild 0.3]
+        [--load none|busy] [--results report/results.json] [--json FILE]
+
+Real time: about 4 s a throw (75 throws: 5 min).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from wire_landing_error import Recorder  # this folder's: the same recording
+
+from gpn_hil import shipped
+from gpn_hil.experiments.through_stack import COLUMNS, GAP_SEED, TAU
+from gpn_hil.hil.operator import Operator
+from gpn_hil.hil.stack import local_stack
+from gpn_hil.interface.bus import open_session
+from gpn_hil.interface.requests import AttemptOutcome
+from gpn_hil.interface.ros1 import baxter_keys
+
+COMMAND_PERIOD_S = {"POSITION": 0.01, "VELOCITY": 0.002}  # deploy/baxter.json's 100 Hz; 500 Hz
+STACK_MODULES = ("gpn_hil.", "robot_emulator.", "tracking.")
+
+
+def stack_processes() -> dict[int, str]:
+    """pid → module of this process's children that run a stack daemon (`python -m MODULE`)."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except (OSError, IndexError, ValueError):
+            continue  # gone meanwhile
+        if parent == os.getpid() and b"-m" in argv:
+            module = argv[argv.index(b"-m") + 1].decode()
+            if module.startswith(STACK_MODULES):
+                found[int(entry.name)] = module
+    return found
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time the process `pid` has used, s."""
+    fields = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@contextlib.contextmanager
+def busy(load: str) -> Iterator[None]:
+    """Two busy loops for the block when `load` is "busy"."""
+    hogs = []
+    if load == "busy":
+        hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        yield
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+
+
+class CommandStream:
+    """When each JointCommand for the right limb reached this session (wall clock)."""
+
+    def __init__(self, session) -> None:
+        self.lock = threading.Lock()
+        self.arrivals: list[float] = []
+        self.subscriber = session.declare_subscriber(
+            baxter_keys("right")["command"], lambda sample: self._add(time.time())
+        )
+
+    def _add(self, arrived: float) -> None:
+        with self.lock:
+            self.arrivals.append(arrived)
+
+    def gaps_between(self, start: float, end: float) -> np.ndarray:
+        """s between consecutive commands that arrived within [start, end]."""
+        with self.lock:
+            times = np.array(self.arrivals)
+        inside = times[(times >= start) & (times <= end)]
+        return np.diff(inside)
+
+    def close(self) -> None:
+        self.subscriber.undeclare()
+
+
+def run(column: str, targets: np.ndarray, throws: int, load: str) -> list[dict]:
+    """One row per throw: target index, seed, error, outcome (and reason), lateness, velocity
+    error, command gaps; prints the stack processes' CPU use."""
+    backend, with_gap, fast, driver_config = COLUMNS[column]
+    mode = (driver_config or {}).get("mode", "POSITION")
+    period = COMMAND_PERIOD_S[mode]
+    rows = []
+    with (
+        local_stack(
+            backend=backend,
+            fast=fast,
+            model=str(shipped.FLOW),
+            reality_gap={"seed": GAP_SEED} if with_gap else None,
+            driver_config=driver_config,
+        ) as endpoint,
+        open_session(connect=[endpoint]) as session,
+    ):
+        recorder, stream, operator = Recorder(session), CommandStream(session), Operator(session)
+        processes = stack_processes()
+        started = time.monotonic()
+        used = {pid: cpu_seconds(pid) for pid in processes}
+        with busy(load):
+            for index, target in enumerate(targets):
+                for seed in range(throws):
+                    asked = time.time()
+                    result, attempts = operator.throw(target, TAU, 1, adapt=False, seed=seed)
+                    done = time.time()
+                    row = {"target": index, "seed": seed, "error": np.nan, "late_ms": np.nan}
+                    row |= {"velocity": np.nan, "max_gap_ms": np.nan, "long_gaps": 0}
+                    row["outcome"] = str(attempts[0].outcome) if attempts else str(result.status)
+                    row["reason"] = attempts[0].reason if attempts else result.reason
+                    if attempts and attempts[0].throw_id in recorder.commands:
+                        attempt = attempts[0]
+                        landed = attempt.outcome in (AttemptOutcome.HIT, AttemptOutcome.MISS)
+                        if landed and attempt.error_m is not None:
+                            row["error"] = attempt.error_m
+                        received, command = recorder.commands[attempt.throw_id]
+                        execution = recorder.executions.get(attempt.throw_id)
+                        if execution is not None:
+                            row["late_ms"] = 1e3 * (execution.release_time - command.release_time)
+                        row["velocity"] = recorder.velocity_error(attempt.throw_id, asked)
+                        gaps = stream.gaps_between(received, done)
+                        if len(gaps):
+                            row["max_gap_ms"] = 1e3 * float(gaps.max())
+                            row["long_gaps"] = int((gaps > 2 * period).sum())
+                    rows.append(row)
+            wall = time.monotonic() - started
+            shares = {m: (cpu_seconds(p) - used[p]) / wall for p, m in processes.items()}
+        print(
+            f"CPU use over the {wall:.0f} s of throws, share of one core: "
+            + ", ".join(f"{module} {share:.2f}" for module, share in sorted(shares.items()))
+        )
+        operator.close()
+        stream.close()
+        recorder.close()
+    return rows
+
+
+def describe(rows: list[dict], targets: np.ndarray, wild: float) -> None:
+    def bad(row: dict) -> bool:
+        return not row["error"] <= wild  # NaN (not landed) counts
+
+    fields = ("error", "late_ms", "velocity", "max_gap_ms", "long_gaps")
+    rest = [row for row in rows if not bad(row)]
+    if not rest:
+        print(f"none of {len(rows)} throws within {wild} m")
+    else:
+        medians = {f: float(np.nanmedian([row[f] for row in rest])) for f in fields}
+        print(
+            f"{len(rest)} of {len(rows)} throws within {wild} m; their medians: error "
+            f"{100 * medians['error']:.1f} cm, release late {medians['late_ms']:.1f} ms, joint "
+            f"velocity off {100 * medians['velocity']:.0f} %, longest command gap "
+            f"{medians['max_gap_ms']:.1f} ms, {medians['long_gaps']:.0f} long gaps"
+        )
+    for row in rows:
+        if bad(row):
+            x, y = targets[row["target"]]
+            print(
+                f"  wild: target {row['target']} ({x:+.2f}, {y:+.2f}) seed {row['seed']}: "
+                f"{row['outcome']} {row['reason']!r}, error {100 * row['error']:.1f} cm, "
+                f"release late {row['late_ms']:.1f} ms, joint velocity off "
+                f"{100 * row['velocity']:.0f} %, longest command gap {row['max_gap_ms']:.1f} ms, "
+                f"{row['long_gaps']} long gaps"
+            )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--column", choices=list(COLUMNS), default="baxter+gap")
+    parser.add_argument("--throws", type=int, default=3, help="seeds per target (3)")
+    parser.add_argument("--wild", type=float, default=0.3, help="m off that counts as wild")
+    parser.add_argument("--load", choices=["none", "busy"], default="none")
+    parser.add_argument("--results", type=Path, default=Path("report/results.json"))
+    parser.add_argument("--json", type=Path, help="also write every row here")
+    args = parser.parse_args()
+    targets = np.array(json.loads(args.results.read_text())["experiments"]["1r"]["targets"])
+    rows = run(args.column, targets, args.throws, args.load)
+    describe(rows, targets, args.wild)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
