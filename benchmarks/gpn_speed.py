@@ -48,8 +48,10 @@ def main() -> None:
         per_epoch = (time.perf_counter() - start) / args.epochs
         with tempfile.TemporaryDirectory() as folder:
             sampler = load_sampler(trainer.save(Path(folder) / "model.pt"))
-        thousand = median_ms(lambda s=sampler: s.sample(condition, 1000))
-        planner = median_ms(lambda s=sampler: s.sample(condition, 64))
+        # With the expected landings, as `Samples.landing` gives them on first use (a refining
+        # planner never asks for them): the figures in docs/measurements.md include them.
+        thousand = median_ms(lambda s=sampler: s.sample(condition, 1000).landing)
+        planner = median_ms(lambda s=sampler: s.sample(condition, 64).landing)
         print(
             f"{name}: sampling 1,000 policies: median {thousand:.2f} ms over 50 runs; target 5 ms "
             f"-> ratio {thousand / 5:.2f}x the target; 64 policies: {planner:.2f} ms"

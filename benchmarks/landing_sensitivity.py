@@ -14,8 +14,7 @@ forward model, when at release
 
 Printed per target with each committed column's landing RMSE (`report/results.json`,
 experiment "1r"), and the rank correlation of each column's RMSE with each sensitivity: a
-column whose wrong throws sit where the throws are fragile is amplifying a small error, not
-making a large one. Offline, seconds.
+column whose errors rank with it errs most where the throws are fragile. Offline, seconds.
 
     python benchmarks/landing_sensitivity.py [--results report/results.json]
 """
@@ -27,6 +26,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
 from scipy.stats import spearmanr
 
 from gpn_hil import shipped
@@ -83,6 +83,7 @@ def main() -> None:
         name: np.array(column["rmse_m_per_target"], float)
         for name, column in experiment["columns"].items()
     }
+    torch.set_num_threads(1)  # as the planner daemon: the same draws, bit for bit
     model = BaxterModel()
     planner = CandidatePlanner(load_live_sampler(str(shipped.FLOW)), model)
     forward = ForwardModel(model)

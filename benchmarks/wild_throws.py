@@ -21,6 +21,7 @@ throws is printed too, as a share of one core (Linux: read from /proc).
 
     python benchmarks/wild_throws.py [--column baxter+gap] [--throws 3] [--wild 0.3]
         [--load none|busy] [--results report/results.json] [--json FILE]
+    python benchmarks/wild_throws.py --summarise FILE   # a saved run's rows, printed again
 
 Real time: about 4 s a throw (75 throws: 5 min).
 """
@@ -42,7 +43,7 @@ import numpy as np
 from wire_landing_error import Recorder  # this folder's: the same recording
 
 from gpn_hil import shipped
-from gpn_hil.experiments.through_stack import COLUMNS, GAP_SEED, TAU
+from gpn_hil.experiments.through_stack import COLUMNS, GAP_SEED, REQUEST_TIMEOUT_S, TAU
 from gpn_hil.hil.operator import Operator
 from gpn_hil.hil.stack import local_stack
 from gpn_hil.interface.bus import open_session
@@ -51,6 +52,7 @@ from gpn_hil.interface.ros1 import baxter_keys
 
 COMMAND_PERIOD_S = {"POSITION": 0.01, "VELOCITY": 0.002}  # deploy/baxter.json's 100 Hz; 500 Hz
 STACK_MODULES = ("gpn_hil.", "robot_emulator.", "tracking.")
+LANDED = (str(AttemptOutcome.HIT), str(AttemptOutcome.MISS))
 
 
 def stack_processes() -> dict[int, str]:
@@ -72,18 +74,23 @@ def stack_processes() -> dict[int, str]:
 
 
 def cpu_seconds(pid: int) -> float:
-    """User + system CPU time the process `pid` has used, s."""
-    fields = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
+    """User + system CPU time the process `pid` has used, s (NaN once it is gone)."""
+    try:
+        fields = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 @contextlib.contextmanager
 def busy(load: str) -> Iterator[None]:
-    """Two busy loops for the block when `load` is "busy"."""
-    hogs = []
-    if load == "busy":
-        hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    """Two busy loops for the block when `load` is "busy". Each loop ends by itself once this
+    process is gone, however it ends (a SIGKILL runs no `finally`)."""
+    spin = f"import os\nwhile os.getppid() == {os.getpid()}: pass"
+    hogs: list[subprocess.Popen] = []
     try:
+        if load == "busy":
+            hogs += [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(2)]
         yield
     finally:
         for hog in hogs:
@@ -141,17 +148,18 @@ def run(column: str, targets: np.ndarray, throws: int, load: str) -> list[dict]:
             for index, target in enumerate(targets):
                 for seed in range(throws):
                     asked = time.time()
-                    result, attempts = operator.throw(target, TAU, 1, adapt=False, seed=seed)
+                    result, attempts = operator.throw(
+                        target, TAU, 1, adapt=False, seed=seed, timeout_s=REQUEST_TIMEOUT_S
+                    )
                     done = time.time()
                     row = {"target": index, "seed": seed, "error": np.nan, "late_ms": np.nan}
                     row |= {"velocity": np.nan, "max_gap_ms": np.nan, "long_gaps": 0}
                     row["outcome"] = str(attempts[0].outcome) if attempts else str(result.status)
                     row["reason"] = attempts[0].reason if attempts else result.reason
-                    if attempts and attempts[0].throw_id in recorder.commands:
-                        attempt = attempts[0]
-                        landed = attempt.outcome in (AttemptOutcome.HIT, AttemptOutcome.MISS)
-                        if landed and attempt.error_m is not None:
-                            row["error"] = attempt.error_m
+                    attempt = attempts[0] if attempts else None
+                    if attempt is not None and attempt.outcome in LANDED:
+                        row["error"] = attempt.error_m  # the tracker's, whatever was recorded
+                    if attempt is not None and attempt.throw_id in recorder.commands:
                         received, command = recorder.commands[attempt.throw_id]
                         execution = recorder.executions.get(attempt.throw_id)
                         if execution is not None:
@@ -174,32 +182,45 @@ def run(column: str, targets: np.ndarray, throws: int, load: str) -> list[dict]:
     return rows
 
 
-def describe(rows: list[dict], targets: np.ndarray, wild: float) -> None:
-    def bad(row: dict) -> bool:
-        return not row["error"] <= wild  # NaN (not landed) counts
+def summary(rows: list[dict]) -> str:
+    """Medians (and the velocity's p90) of a set of throws' figures."""
 
-    fields = ("error", "late_ms", "velocity", "max_gap_ms", "long_gaps")
-    rest = [row for row in rows if not bad(row)]
-    if not rest:
-        print(f"none of {len(rows)} throws within {wild} m")
-    else:
-        medians = {f: float(np.nanmedian([row[f] for row in rest])) for f in fields}
+    def of(field: str, q: float = 50) -> float:
+        values = np.array([row[field] for row in rows], float)
+        return float(np.nanpercentile(values, q)) if np.isfinite(values).any() else np.nan
+
+    return (
+        f"landing error median {100 * of('error'):.1f} cm, release late {of('late_ms'):.1f} ms, "
+        f"joint velocity off {100 * of('velocity'):.0f} % (p90 {100 * of('velocity', 90):.0f} "
+        f"%), longest command gap {of('max_gap_ms'):.1f} ms (medians)"
+    )
+
+
+def describe(rows: list[dict], targets: np.ndarray, wild: float) -> None:
+    """Print all throws, the wild ones (farther than `wild` off, or not landed) and the rest."""
+    error = np.array([row["error"] for row in rows], float)
+    landed = np.isfinite(error)
+    print(
+        f"{len(rows)} throws: {landed.sum()} landed, {(error <= wild).sum()} within {wild} m, "
+        f"{(error <= TAU).sum()} within τ = {TAU} m; {summary(rows)}"
+    )
+    far = [row for row in rows if row["error"] > wild]
+    lost = [row for row in rows if not np.isfinite(row["error"])]
+    near = [row for row in rows if row["error"] <= wild]
+    outcomes = sorted({row["outcome"] for row in lost})
+    counts = ", ".join(f"{sum(r['outcome'] == o for r in lost)} {o}" for o in outcomes)
+    print(f"  landed farther than {wild} m ({len(far)}): {summary(far) if far else '-'}")
+    print(f"  within {wild} m ({len(near)}): {summary(near) if near else '-'}")
+    print(f"  not landed ({len(lost)}): {counts or '-'}")
+    for row in far + lost:
+        x, y = targets[row["target"]]
         print(
-            f"{len(rest)} of {len(rows)} throws within {wild} m; their medians: error "
-            f"{100 * medians['error']:.1f} cm, release late {medians['late_ms']:.1f} ms, joint "
-            f"velocity off {100 * medians['velocity']:.0f} %, longest command gap "
-            f"{medians['max_gap_ms']:.1f} ms, {medians['long_gaps']:.0f} long gaps"
+            f"    target {row['target']} ({x:+.2f}, {y:+.2f}) seed {row['seed']}: "
+            f"{row['outcome']} {row.get('reason', '')!r}, error {100 * row['error']:.1f} cm, "
+            f"release late {row['late_ms']:.1f} ms, joint velocity off "
+            f"{100 * row['velocity']:.0f} %, longest command gap {row['max_gap_ms']:.1f} ms, "
+            f"{row['long_gaps']} long gaps"
         )
-    for row in rows:
-        if bad(row):
-            x, y = targets[row["target"]]
-            print(
-                f"  wild: target {row['target']} ({x:+.2f}, {y:+.2f}) seed {row['seed']}: "
-                f"{row['outcome']} {row['reason']!r}, error {100 * row['error']:.1f} cm, "
-                f"release late {row['late_ms']:.1f} ms, joint velocity off "
-                f"{100 * row['velocity']:.0f} %, longest command gap {row['max_gap_ms']:.1f} ms, "
-                f"{row['long_gaps']} long gaps"
-            )
 
 
 def main() -> None:
@@ -210,8 +231,14 @@ def main() -> None:
     parser.add_argument("--load", choices=["none", "busy"], default="none")
     parser.add_argument("--results", type=Path, default=Path("report/results.json"))
     parser.add_argument("--json", type=Path, help="also write every row here")
+    parser.add_argument(
+        "--summarise", type=Path, metavar="JSON", help="print a saved run's rows (--json) again"
+    )
     args = parser.parse_args()
     targets = np.array(json.loads(args.results.read_text())["experiments"]["1r"]["targets"])
+    if args.summarise:
+        describe(json.loads(args.summarise.read_text()), targets, args.wild)
+        return
     rows = run(args.column, targets, args.throws, args.load)
     describe(rows, targets, args.wild)
     if args.json:

@@ -4,10 +4,11 @@ Two sessions on loopback (one listening, one connected and subscribed), the proj
 config (`gpn_hil.interface.bus.session_config`); one publisher puts `--size` bytes (a
 ThrowCommand is about 65 kB) every `--gap` s. Printed per put: how long `put` blocked, and when
 the subscriber's callback had it. Here (zenoh 1.10) the first put of 8 kB or more arrived 2–18
-ms after it was put, the second blocked 8–12 ms, whether on the same publisher or another of
-the session, and every later one took 0.1–0.4 ms; puts of 100 bytes never did. A planner's
-first throw commands pay it (`benchmarks/hil_latency.py --latencies-only`: the first two
-requests of a fresh stack took 27–47 ms, the rest 15–27 ms).
+ms after it was put, the second blocked 8–12 ms, and every later one took 0.1–0.4 ms; puts of
+100 bytes never did. The stack's sessions are clients of a router rather than two peers; its
+planner's second request spent 7–10 ms in the put too (docs/stack.md), and a fresh stack's
+first two requests took 31–42 ms against 15–27 ms for the rest (`benchmarks/hil_latency.py
+--latencies-only`).
 
     python benchmarks/zenoh_large_puts.py [--size 65000] [--puts 6] [--gap 0.4]
 """
@@ -51,8 +52,10 @@ def main() -> None:
             start = time.perf_counter()
             publisher.put(payload)
             blocked = time.perf_counter() - start
-            received = got.wait(5.0)
-            delivered = f"{1e3 * (arrived[-1] - start):.2f} ms" if received else "not received"
+            got.wait(5.0)
+            # The k-th sample to arrive is the k-th put (one publisher, in order).
+            received = len(arrived) >= number
+            delivered = f"{1e3 * (arrived[number - 1] - start):.2f} ms" if received else "not yet"
             print(f"put {number}: blocked {1e3 * blocked:.2f} ms, delivered after {delivered}")
             time.sleep(args.gap)
 

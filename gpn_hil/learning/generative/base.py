@@ -576,9 +576,7 @@ class Samples:
         policies: (M, n, 15), all inside Baxter's limits.
         landing: (M, n, 2) the landing point expected for each, m (the GPN's own landing head;
             the forward model's prediction for families without one and for projected samples,
-            made on first use: a refining planner never asks, and predicting 64 took about
-            0.5 ms of the live flow model's 4 ms draw (`benchmarks/hil_latency.py`'s planning
-            line, one machine: sampling 4.6 ms median before, 3.9 ms after)).
+            made on first use: a refining planner never asks, and so does not pay for it).
         extrapolated: (M,) True where a condition lies outside the training landing area.
     """
 
@@ -600,7 +598,7 @@ class Samples:
 
     def __reduce__(self):
         # Pickled (to a worker process) with its landing made: a closure does not travel.
-        return (Samples, (self.policies, self.landing, self.extrapolated))
+        return (type(self), (self.policies, self.landing, self.extrapolated))
 
     def ranked(self, conditions: np.ndarray) -> np.ndarray:
         """(M, n) indices ordering each condition's samples by predicted landing error."""
