@@ -43,6 +43,7 @@ import numpy as np
 from wire_landing_error import Recorder  # this folder's: the same recording
 
 from gpn_hil import shipped
+from gpn_hil.drivers.baxter import BaxterConfig
 from gpn_hil.experiments.through_stack import COLUMNS, GAP_SEED, REQUEST_TIMEOUT_S, TAU
 from gpn_hil.hil.operator import Operator
 from gpn_hil.hil.stack import local_stack
@@ -50,7 +51,6 @@ from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.requests import AttemptOutcome
 from gpn_hil.interface.ros1 import baxter_keys
 
-COMMAND_PERIOD_S = {"POSITION": 0.01, "VELOCITY": 0.002}  # deploy/baxter.json's 100 Hz; 500 Hz
 STACK_MODULES = ("gpn_hil.", "robot_emulator.", "tracking.")
 LANDED = (str(AttemptOutcome.HIT), str(AttemptOutcome.MISS))
 
@@ -127,8 +127,7 @@ def run(column: str, targets: np.ndarray, throws: int, load: str) -> list[dict]:
     """One row per throw: target index, seed, error, outcome (and reason), lateness, velocity
     error, command gaps; prints the stack processes' CPU use."""
     backend, with_gap, fast, driver_config = COLUMNS[column]
-    mode = (driver_config or {}).get("mode", "POSITION")
-    period = COMMAND_PERIOD_S[mode]
+    period = 1.0 / BaxterConfig(**(driver_config or {})).rate_hz  # the driver's command period
     rows = []
     with (
         local_stack(
