@@ -17,7 +17,7 @@ leaves the robot's own body to python-fcl). Per model, the share of samples that
 
 This is what the experiments' "why it differs" lines measure for the raw protocol.
 
-    python benchmarks/gpn_feasibility.py [--checkpoint gpn_hil/data/gpn_projection.pt ...]
+    python benchmarks/gpn_feasibility.py [--checkpoint gpn_hil/data/gpn_feasible.pt ...]
         [--project] [--refine] [--seed 0] [--sample-steps 8]
 """
 
@@ -57,7 +57,12 @@ def main() -> None:
     parser.add_argument(
         "--checkpoint",
         nargs="+",
-        default=[str(shipped.GPN_PROJECTION), str(shipped.GPN_PHYSICS), str(shipped.FLOW)],
+        default=[
+            str(shipped.GPN_FEASIBLE),
+            str(shipped.GPN_PROJECTION),
+            str(shipped.GPN_PHYSICS),
+            str(shipped.FLOW),
+        ],
     )
     parser.add_argument("--project", action="store_true", help="landing projection on for all")
     parser.add_argument("--refine", action="store_true", help="refine onto the target first")

@@ -1,9 +1,10 @@
 """How many refined candidates get over Experiment 4's wall, by rounds of the refiner's arc lift.
 
 Experiment 4's target and wall (read from a report's `results.json`), and `--samples` GPN
-samples for that target (the experiments' GPN, `gpn_hil/data/gpn_projection.pt`; seed
-`--seed`), refined with the wall known by `CandidateRefiner(lift_rounds=R)` for each R of
-`--rounds` (0: the null-space steps alone). Per R it prints how many of the refined candidates
+samples for that target (the GPN shipped before the feasibility term,
+`gpn_hil/data/gpn_projection.pt`, whose numbers docs/models.md quotes; seed `--seed`), refined
+with the wall known by `CandidateRefiner(lift_rounds=R)` for each R of `--rounds`
+(0: the null-space steps alone). Per R it prints how many of the refined candidates
 the proxies find clear of the wall, how many ruckig retimes, how many ruckig and python-fcl
 pass and land within 1 cm by the forward model ("good"), how many of the first 10 are good
 (the raw protocol's count, before execution), and the refinement's time (median of

@@ -1,7 +1,7 @@
 """Paths of the data and models the package ships (`gpn_hil/data/`), found with importlib.resources.
 
 Each file was produced by the project's own command; the command, seed and checksum are recorded
-in the `.json` beside it (`repertoire.json`, `gpn.json`, `flow.json`).
+in the `.json` beside it (`repertoire.json`, `gpn.json`, `flow.json`, ...).
 """
 
 from __future__ import annotations
@@ -21,5 +21,9 @@ GPN_PHYSICS = DATA_DIR / "gpn_physics.pt"
 `gpn-hil train --model gpn --physics-weight 3 --generator-steps 1 --epochs 300`, seed 0)."""
 GPN_PROJECTION = DATA_DIR / "gpn_projection.pt"
 """The GPN trained through the landing projection, with the physics and mode-seeking terms,
-hinge loss and spectral norm (issue #15; the command and seed are in `gpn_projection.json`):
-the experiments' GPN."""
+hinge loss and spectral norm (issue #15; the command and seed are in `gpn_projection.json`).
+Many of its raw throws leave the joint range or swing the elbow into the torso."""
+GPN_FEASIBLE = DATA_DIR / "gpn_feasible.pt"
+"""The GPN trained through the landing projection with the mode-seeking term and the refiner's
+range and body-clearance shortfall (`--feasibility-weight`; issue #15; the command and seed are
+in `gpn_feasible.json`): the experiments' GPN."""

@@ -34,7 +34,8 @@ ALLOWED: dict[str, set[str]] = {
     "gpn_hil.interface": {"gpn_hil", "gpn_hil.robot", "gpn_hil.throw", "gpn_hil.motion"},
     "robot_emulator": LOWER,
     "tracking": LOWER,
-    "gpn_hil.learning": LOWER | {"robot_emulator"},
+    # Training keeps a generator's throws feasible by the refiner's proxies (its gradients).
+    "gpn_hil.learning": LOWER | {"robot_emulator", "gpn_hil.planning"},
     "gpn_hil.planning": LOWER,
     "gpn_hil.drivers": LOWER,
     "gpn_hil.hil": LOWER | {"gpn_hil.learning", "gpn_hil.planning", "gpn_hil.drivers"},

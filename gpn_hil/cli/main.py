@@ -210,6 +210,7 @@ def _train(args: argparse.Namespace) -> int:
         "projection": args.projection or None,
         "diversity_weight": args.diversity_weight,
         "range_weight": args.range_weight,
+        "feasibility_weight": args.feasibility_weight,
     }
     settings.update({key: value for key, value in asked.items() if value is not None})
     run = TrainingRun(
@@ -833,6 +834,13 @@ def build_parser() -> argparse.ArgumentParser:
         "follow-through, rad² (default 0: off; beyond the paper)",
     )
     train.add_argument(
+        "--feasibility-weight",
+        type=float,
+        help="gpn only: weight of the refiner's range and body-clearance shortfall of the "
+        "throws (within 0.05 rad of the joint range, 5 mm of the torso or pedestal), with its "
+        "analytic gradients (default 0: off; beyond the paper)",
+    )
+    train.add_argument(
         "--projection",
         action="store_true",
         help="gpn only: end the generator in the landing projection (release velocities moved "
@@ -1076,7 +1084,7 @@ def build_parser() -> argparse.ArgumentParser:
             "SuccessesProportion(k, tau) (Fig. 4); 3: a wall between robot and target, seven "
             "methods (Fig. 5); 4: a target every repertoire throw is "
             "blocked from, with an oracle search over the policy box (Fig. 6). Methods: QD "
-            "lookup, the GPN (gpn_hil/data/gpn_projection.pt), GPN+R (its samples refined onto "
+            "lookup, the GPN (gpn_hil/data/gpn_feasible.pt), GPN+R (its samples refined onto "
             "the target, clear of known obstacles), flow, flow+P (flow through the landing "
             "projection), and in 3 KDE and BayesOpt. Experiments 1-3 run under the paper's raw "
             "protocol and the live planner's filtered one. Finished stages are cached in "

@@ -68,6 +68,7 @@ def run(ctx: Context) -> dict:
             for method in POOL_METHODS[1:]
         }
         results["protocols"][protocol] = {"methods": methods, "harmonic_mean_t_tests": tests}
+    results["gpn_feasibility"] = gpn_feasibility(ctx)
     results["noise_sweep"] = noise_sweep(ctx)
     held = generalisation.run(ctx)
     results["generalisation"] = held
@@ -80,21 +81,63 @@ def run(ctx: Context) -> dict:
     return results
 
 
-WHY_GPN = (
-    "the shipped GPN, trained through the landing projection, puts 97 % of its throws within 1 cm "
-    "of the target by the forward model, but 10 % leave the joint range (not retimable) and 28 % "
-    "of the rest collide with the robot itself, mostly the right upper elbow with the torso and "
-    "the ball with the pedestal (python benchmarks/gpn_feasibility.py): its discriminator does "
-    "not hold it to the repertoire's manifold, and a colliding throw lands elsewhere. Without a "
-    "mode-seeking term its diversity decays in training (0.38 m at epoch 25, 0.28 m at 150, "
-    "gpn_hil/data/gpn_projection.png); with one it stays at 0.43 m but fewer throws are "
-    "feasible (docs/models.md, issue #15 section)"
-)
+def gpn_feasibility(ctx: Context) -> dict[str, Any]:
+    """What becomes of the GPN's raw throws before they are executed (the first `throws` per
+    target, as the raw protocol takes them): the share ruckig retimes, the share of those
+    python-fcl finds free, and the first collisions' kinds, most common first."""
+    pool = ctx.pool("GPN")
+    throws = ctx.settings.throws
+    executable = pool.checks.executable.reshape(pool.shape)[:, :throws]
+    free = pool.checks.free.reshape(pool.shape)[:, :throws] & executable
+    kinds, counts = np.unique(
+        pool.checks.collision.reshape(pool.shape)[:, :throws][executable & ~free],
+        return_counts=True,
+    )
+    order = np.argsort(-counts, kind="stable")
+    return {
+        "retimed_share": float(executable.mean()),
+        "free_share_of_retimed": float(free.sum() / max(executable.sum(), 1)),
+        "first_collisions": {str(kinds[i]): int(counts[i]) for i in order},
+    }
+
+
+def why_gpn(feasibility: dict[str, Any]) -> str:
+    """Why the raw GPN falls short, from `gpn_feasibility`'s numbers."""
+    collisions = ", ".join(f"{kind} {n}" for kind, n in feasibility["first_collisions"].items())
+    return (
+        "the shipped GPN, trained through the landing projection with the mode-seeking and "
+        f"feasibility terms, leaves the joint range on {1 - feasibility['retimed_share']:.0%} of "
+        f"its raw throws (not retimable), and {1 - feasibility['free_share_of_retimed']:.0%} "
+        f"of the rest collide ({collisions or 'none'}; python benchmarks/gpn_feasibility.py "
+        "names the links: mostly the ball against the pedestal at the grid targets on its back "
+        "face's line, and the upper elbow against the torso); a colliding throw lands "
+        "elsewhere. The terms trade diversity against feasibility (docs/models.md, issue #15 "
+        "section)"
+    )
+
+
 WHY_QD = (
     "this stack's repertoire is a 4-D QD archive (landing x, y × apex height × heading), so the "
     "throws nearest a target are different styles, and the emulator replays a stored throw "
     "exactly: the lookup is both accurate and diverse, which the paper's Gazebo library was not"
 )
+
+
+def why_harmonic_mean(methods: dict, test: dict[str, float], why: str) -> str:
+    """Why the raw GPN's harmonic mean does not beat QD's significantly, from the per-target
+    numbers: behind on the mean, or ahead but within the targets' spread."""
+    gpn, qd = methods["GPN"], methods["QD"]
+    if gpn["summary"]["harmonic_mean_mean"] <= qd["summary"]["harmonic_mean_mean"]:
+        return f"the GPN is less accurate or less diverse here (rows above): {why}."
+    rmse = np.asarray(gpn["per_target"]["rmse_m"], float)
+    off = int(np.sum(~(rmse < 0.1)))  # NaN (nothing landed) counts as off
+    spread = [float(np.std(m["per_target"]["harmonic_mean"])) for m in (gpn, qd)]
+    return (
+        f"the GPN is ahead on the mean, but by less than the targets' spread (per-target "
+        f"standard deviation {spread[0]:.3f} against QD's {spread[1]:.3f}; t = {test['t']:.2f}"
+        f" over {len(rmse)} targets): at {off} of them one or more of its raw throws lands "
+        f"10 cm or more off (RMSE ≥ 0.1 m); {why}."
+    )
 
 
 def claims(results: dict) -> list[Claim]:
@@ -107,6 +150,7 @@ def claims(results: dict) -> list[Claim]:
     test = raw["harmonic_mean_t_tests"]["GPN vs QD"]
     flow_test = raw["harmonic_mean_t_tests"]["flow vs QD"]
     sweep = results["noise_sweep"]
+    why = why_gpn(results["gpn_feasibility"])
     clean, top = sweep[0], max(sweep, key=lambda row: row["harmonic_mean_mean"])
     noisiest = sweep[-1]
     return [
@@ -114,20 +158,25 @@ def claims(results: dict) -> list[Claim]:
             "QD is more accurate than the GPN (simulation)",
             f"median RMSE: QD {qd['rmse_m_median']:.3f} m, GPN {gpn['rmse_m_median']:.3f} m",
             qd["rmse_m_median"] < gpn["rmse_m_median"],
+            "this stack's GPN ends in the landing projection (docs/models.md): its throws land "
+            "on the target by the forward model, which the emulator follows to about a "
+            "millimetre, where the paper's Eq. 2 ties only the generator's landing head to the "
+            "target, not the policy; QD's lookup is off by the distance to the nearest stored "
+            "landings",
         ),
         Claim(
             "the GPN has much higher diversity than QD",
             f"median diversity: GPN {gpn['diversity_m_median']:.3f} m, QD "
             f"{qd['diversity_m_median']:.3f} m",
             gpn["diversity_m_median"] > qd["diversity_m_median"],
-            f"{WHY_GPN}. And {WHY_QD}.",
+            f"{why}. And {WHY_QD}.",
         ),
         Claim(
             "the GPN's harmonic mean beats QD's, significant (Welch t-test, p < 2.78e-12)",
             f"mean harmonic mean: GPN {gpn['harmonic_mean_mean']:.3f}, QD "
             f"{qd['harmonic_mean_mean']:.3f}; t = {test['t']:.2f}, p = {test['p_value']:.2g}",
             gpn["harmonic_mean_mean"] > qd["harmonic_mean_mean"] and test["p_value"] < 0.05,
-            f"the GPN is both less accurate and less diverse here (rows above): {WHY_GPN}.",
+            why_harmonic_mean(raw["methods"], test, why),
         ),
         Claim(
             "98.4 % of the GPN's plans are free of self-collision",
@@ -163,7 +212,7 @@ def claims(results: dict) -> list[Claim]:
             and test["p_value"] < 0.01
             and gpn["rmse_m_median"] <= 0.05
             and gpn["diversity_m_median"] >= qd["diversity_m_median"],
-            f"{WHY_GPN}. Only {gpn['collision_free_share']:.0%} of its plans are fcl-free "
+            f"{why}. Only {gpn['collision_free_share']:.0%} of its plans are fcl-free "
             f"(QD {qd['collision_free_share']:.0%})",
         ),
         Claim(

@@ -111,7 +111,7 @@ class Context:
     settings: ExperimentSettings
     out: Path
     repertoire: Path = shipped.REPERTOIRE
-    gpn: Path = shipped.GPN_PROJECTION
+    gpn: Path = shipped.GPN_FEASIBLE
     flow: Path = shipped.FLOW
     progress: bool = True
     engine: str = "local"

@@ -22,6 +22,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from gpn_hil.experiments import metrics
+from gpn_hil.experiments.conditional import gpn_feasibility
 from gpn_hil.experiments.context import POOL_METHODS, PROJECTED_FLOW, REFINED, Context, Pool
 from gpn_hil.experiments.protocols import PLANNER, PROTOCOLS, RAW, planner_choice
 from gpn_hil.experiments.report import Claim, save_figure
@@ -132,12 +133,15 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
     best = max(planner, key=lambda m: planner[m][:, :, ti].mean())
     # Without obstacles: how often each method lands within τ at all.
     open_hits = {m: raw[m][0, 0, ti] for m in raw}
+    # Of the GPN's raw throws, the share ruckig retimes and python-fcl finds free.
+    feasibility = gpn_feasibility(ctx)
+    gpn_good = feasibility["retimed_share"] * feasibility["free_share_of_retimed"]
     why_accuracy = (
         f"accuracy, not diversity, decides here: even at {s.occlusion_rates[0]:.0%} occlusion "
-        f"only {open_hits['GPN']:.0%} of targets get one GPN throw within {tau:g} m (about a "
-        "third of its raw throws leave the joint range or collide with the robot itself, "
-        "Experiment 1), while QD's lookup lands within a few cm with 10 throws of different "
-        "styles, so a map rarely blocks all of them"
+        f"only {open_hits['GPN']:.0%} of targets get one GPN throw within {tau:g} m "
+        f"({1 - gpn_good:.0%} of its raw throws leave the joint range or collide with "
+        "the robot itself, Experiment 1), while QD's lookup lands within a few cm with 10 "
+        "throws of different styles, so a map rarely blocks all of them"
     )
     rows = [
         Claim(

@@ -47,14 +47,15 @@ import queue
 import sys
 import threading
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 import zenoh
 
+from gpn_hil.hil.arm_commands import ArmCommands
 from gpn_hil.interface import messages
-from gpn_hil.interface.arm import ExecutionOutcome
+from gpn_hil.interface.arm import ExecutionOutcome, starts_away_from_the_arm
 from gpn_hil.interface.arm_client import ArmClient, CommandRefusedError, DriverLostError
 from gpn_hil.interface.bus import (
     DAEMON_LEASE_S,
@@ -85,6 +86,7 @@ if TYPE_CHECKING:
     import zenoh
 
     from gpn_hil.learning.generative.base import PolicySampler
+    from gpn_hil.motion.retiming import RetimedThrow
 
 logger = logging.getLogger(__name__)
 # Trajectories go to the driver sampled every 5 ms (the release instant an exact sample); the
@@ -118,6 +120,15 @@ class PlannerDaemon:
             emulated cameras took longer than 3 s to finish a throw.
         refine: refine the sampled candidates onto the target and clear of the known obstacles
             (`CandidatePlanner`'s `refine`).
+        home_when_away: where the driver refuses a throw because the arm stands away from the
+            start pose (a throw stopped by the watchdog or an e-stop leaves a real arm where it
+            stopped; a drive home may end short), home the arm (`ArmCommands.home`, the
+            driver's own jerk-limited move, which only an idle driver makes) and send the throw
+            once more; the attempt's reason says so. At most one failed homing per request:
+            after it, the request's later attempts are refused as the driver refuses them.
+            False: the attempt is refused, and every later one too until the operator homes the
+            arm (`gpn-hil home`).
+        home_timeout_s: how long that homing may take.
     """
 
     def __init__(
@@ -127,6 +138,8 @@ class PlannerDaemon:
         candidates: int = 64,
         landing_timeout_s: float = 10.0,
         refine: bool = True,
+        home_when_away: bool = True,
+        home_timeout_s: float = 60.0,
     ) -> None:
         self.session = session
         self.sampler = sampler
@@ -139,6 +152,9 @@ class PlannerDaemon:
         self._landings: dict[int, LandingEvent] = {}
         self._throw_id = int(time.time() * 10) % 2**30
         self.arm = ArmClient(session)
+        self.home_timeout_s = home_timeout_s
+        self._arm_commands = ArmCommands(session) if home_when_away else None
+        self._homing_failed_in: str | None = None  # the request whose homing failed
         self._attempts = declare_publisher(session, messages.ATTEMPTS_KEY)
         self._results = declare_publisher(session, messages.RESULTS_KEY)
         self._evidence = declare_publisher(session, messages.EVIDENCE_KEY)
@@ -225,13 +241,59 @@ class PlannerDaemon:
             reason = "cancelled by the operator before the throw was sent"
             return ExecutionDetail(0, AttemptOutcome.STOPPED, None, reason)
         try:
-            execution = self.arm.run(
-                throw_id, sent.trajectory, sent.release_time, abort=self._abort
-            )
+            throw_id, execution, homed = self._run(throw_id, sent)
         except DriverLostError as exc:
             return ExecutionDetail(throw_id, AttemptOutcome.DRIVER_LOST, None, str(exc))
         except CommandRefusedError as exc:
+            if self._abort.is_set():  # cancelled while the arm was homed
+                reason = f"cancelled by the operator ({exc})"
+                return ExecutionDetail(throw_id, AttemptOutcome.STOPPED, None, reason)
             return ExecutionDetail(throw_id, AttemptOutcome.REFUSED, None, str(exc))
+        detail = self._judged(throw_id, execution)
+        if homed:
+            # After the reason, which the evidence searches for a link, a time or a height.
+            reason = f"{detail.reason}; {homed}" if detail.reason else homed
+            detail = detail._replace(reason=reason)
+        return detail
+
+    def _run(self, throw_id: int, sent: RetimedThrow) -> tuple[int, Any, str]:
+        """Run `sent` on the arm as `throw_id`. Where the driver refuses it because the arm
+        stands away from the start pose, home the arm and send it once more, as a new throw.
+
+        Returns:
+            the throw id that ran, its execution, and what was done first ("" or "homed the
+            arm first (<the refusal>)").
+
+        Raises:
+            DriverLostError, CommandRefusedError: as `ArmClient.run`; the latter also when the
+            homing fails (with its message) or the resent throw is refused.
+        """
+        try:
+            execution = self.arm.run(
+                throw_id, sent.trajectory, sent.release_time, abort=self._abort
+            )
+            return throw_id, execution, ""
+        except CommandRefusedError as exc:
+            if (
+                self._arm_commands is None
+                or not starts_away_from_the_arm(str(exc))
+                or self._homing_failed_in == self._serving
+                or self._abort.is_set()
+            ):
+                raise
+            refusal = str(exc)
+        logger.warning("%s: homing the arm, then sending the throw again", refusal)
+        homing = self._arm_commands.home(self.home_timeout_s)
+        if not homing.confirmed:
+            self._homing_failed_in = self._serving
+            raise CommandRefusedError(f"{refusal}; homing the arm failed: {homing.message}")
+        self._throw_id += 1
+        throw_id = self._throw_id
+        execution = self.arm.run(throw_id, sent.trajectory, sent.release_time, abort=self._abort)
+        return throw_id, execution, f"homed the arm first ({refusal})"
+
+    def _judged(self, throw_id: int, execution: Any) -> ExecutionDetail:
+        """The attempt's outcome from the driver's execution and the tracker's landing event."""
         if execution.outcome == ExecutionOutcome.COLLISION:
             # The reason is the driver's ("robot-obstacle: robot/<link> touched ... at <t> s"):
             # the evidence reads the link and time from it, and checks both.
@@ -389,8 +451,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--model",
         default=str(shipped.FLOW),
         help="generative model checkpoint (default: the shipped flow model, the best measured; "
-        "the paper's GPN is gpn_hil/data/gpn.pt, the GPN trained through the landing "
-        "projection gpn_hil/data/gpn_projection.pt)",
+        "the paper's GPN is gpn_hil/data/gpn.pt, the experiments' GPN (trained through the "
+        "landing projection, kept feasible) gpn_hil/data/gpn_feasible.pt)",
     )
     parser.add_argument("--candidates", type=int, default=64, help="samples per round (64)")
     parser.add_argument(
@@ -407,6 +469,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="refine the sampled candidates onto the target and clear of the known obstacles "
         "(gpn_hil.planning.refine; ruckig and python-fcl still check every one); --no-refine "
         "sends the model's candidates as sampled (default: refine)",
+    )
+    parser.add_argument(
+        "--home-when-away",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="where the driver refuses a throw because the arm stands away from the start pose "
+        "(a throw stopped by the watchdog or an e-stop), home the arm and send the throw once "
+        "more, saying so in the attempt (the home move runs to its end; only the e-stop stops "
+        "it); --no-home-when-away refuses the attempt and leaves homing to the operator "
+        "(gpn-hil home) (default: home)",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log every attempt")
     add_endpoint_arguments(parser)
@@ -461,7 +533,13 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 2
-        daemon = PlannerDaemon(session, sampler, args.candidates, refine=args.refine)
+        daemon = PlannerDaemon(
+            session,
+            sampler,
+            args.candidates,
+            refine=args.refine,
+            home_when_away=args.home_when_away,
+        )
         daemon.warm_up()
         print(f"gpn-hil-planner ({sampler.meta['model']}): ready", flush=True)
         while not stop.is_set():

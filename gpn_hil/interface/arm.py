@@ -231,6 +231,17 @@ class ArmDriver(ABC):
         """Release the connection."""
 
 
+# How `validate_throw` words the refusal of a trajectory that does not start where the arm is
+# (the arm stopped away from the start pose): a client that sees it may home the arm and resend.
+_AWAY_FROM_ARM = "'s present position"
+
+
+def starts_away_from_the_arm(reason: str) -> bool:
+    """Whether a driver's refusal `reason` is `validate_throw`'s for a trajectory whose first
+    point is farther than `SafetySettings.max_start_jump` from the arm's present position."""
+    return "the first point is" in reason and _AWAY_FROM_ARM in reason
+
+
 def validate_throw(
     msg,
     limits: JointLimits,
@@ -330,7 +341,7 @@ def validate_throw(
     if jump.max() > settings.max_start_jump:
         j = int(np.argmax(jump))
         raise CommandRejectedError(
-            f"the first point is {jump[j]:.4f} rad from {RIGHT_ARM_JOINTS[j]}'s present position "
+            f"the first point is {jump[j]:.4f} rad from {RIGHT_ARM_JOINTS[j]}{_AWAY_FROM_ARM} "
             f"(max {settings.max_start_jump} rad)"
         )
     trajectory = JointTrajectory(

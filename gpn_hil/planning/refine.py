@@ -1249,6 +1249,32 @@ class CandidateRefiner:
         state = self._evaluate(policies)
         return self._body_clearance(self._arm_places(policies), state, False)[0]
 
+    def feasibility_shortfall(self, policies: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """How far policies fall short of the range and body margins, with its gradient: the
+        penalty a generator can be trained on to keep its throws retimable and off the robot's
+        own torso and pedestal (`GPNConfig.feasibility_weight`).
+
+        The penalty is Σ deficit over the shortfalls the null-space steps reduce: each joint's
+        run-up, approach extremum and follow-through end within `range_margin` of its range,
+        and the worst sphere and flight point per hull within `body_margin` of it (rad and m
+        added, as the steps weigh them). It is 0 for a policy clear of both margins.
+
+        Args:
+            policies: (N, 15) policies (rad, rad/s, s).
+
+        Returns:
+            (N,) the penalty, and (N, 15) its gradient by the policy components.
+        """
+        policies = np.atleast_2d(np.asarray(policies, float))
+        state = self._evaluate(policies)
+        _, _, _, shortfalls = self._clearance(policies, state, None, True)
+        penalty = np.zeros(len(policies))
+        gradient = np.zeros(policies.shape)
+        np.add.at(penalty, shortfalls.row, shortfalls.deficit)
+        # A deficit is the margin less a clearance, so it falls as the clearance grows.
+        np.add.at(gradient, shortfalls.row, -shortfalls.gradient)
+        return penalty, gradient
+
     # -- the whole ---------------------------------------------------------------------------
 
     def touchdown(self, target: np.ndarray) -> np.ndarray:

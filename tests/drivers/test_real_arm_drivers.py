@@ -16,6 +16,7 @@ import contextlib
 import json
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -488,6 +489,52 @@ def test_home_cli_brings_a_stopped_arm_back(model, tmp_path):
             heartbeat.undeclare()
             joint_states.undeclare()
             status.close()
+
+
+def test_the_planner_homes_an_arm_an_estop_left_away_from_the_start(model):
+    """A real arm stops where the e-stop finds it; the next throw must not be refused for it
+    (issue #16): the planner homes the arm, sends the throw again and says so."""
+    from gpn_hil.hil.arm_commands import ArmCommands
+
+    with (
+        local_stack(backend="baxter", refine=False) as endpoint,
+        open_session(connect=[endpoint]) as session,
+    ):
+        operator, arm = Operator(session), ArmCommands(session)
+        states: list[np.ndarray] = []
+        joint_states = session.declare_subscriber(
+            messages.JOINT_STATES_KEY,
+            lambda s: states.append(
+                messages.decode(s.payload.to_bytes(), "sensor_msgs/msg/JointState").position
+            ),
+        )
+
+        def off_start() -> float:
+            return float(np.abs(states[-1] - model.start_pose).max()) if states else 0.0
+
+        try:
+            # The e-stop goes in once the arm is seen well away from the start pose.
+            first: list = []
+            thrower = threading.Thread(
+                target=lambda: first.append(operator.throw((1.2, -1.0), 0.15, 1, seed=0))
+            )
+            thrower.start()
+            assert wait_for(lambda: off_start() > 0.1, 60), off_start()
+            assert arm.estop().confirmed
+            thrower.join(120)
+            assert first and [a.outcome for a in first[0][1]] == [AttemptOutcome.STOPPED], first
+            assert arm.release().confirmed
+            assert wait_for(lambda: off_start() > 0.05, 5)  # it holds where it stopped
+            result, attempts = operator.throw((1.2, -1.0), 0.15, 5, seed=0)
+        finally:
+            joint_states.undeclare()
+            arm.close()
+            operator.close()
+    reasons = [(a.outcome, a.reason) for a in attempts]
+    assert result.status == RequestStatus.HIT, reasons
+    assert "homed the arm first" in attempts[0].reason, reasons
+    assert "present position" in attempts[0].reason, reasons
+    assert attempts[0].outcome != AttemptOutcome.REFUSED, reasons
 
 
 def test_baxter_driver_refuses_a_robot_with_other_joint_names(tmp_path):

@@ -192,6 +192,16 @@ def test_quick_report_end_to_end_and_resumed_from_its_cache(tmp_path):
     assert set(one["raw"]["methods"]) == {"QD", "GPN", "GPN+R", "flow", "flow+P"}
     refined = one["raw"]["methods"]["GPN+R"]["summary"]
     assert refined["landed_share"] > 0 and np.isfinite(refined["rmse_m_median"])
+    # The raw GPN's feasibility behind the "why it differs" lines: shares, and the first
+    # collisions by python-fcl's kinds, most common first.
+    feasibility = experiments["1"]["gpn_feasibility"]
+    assert 0 <= feasibility["retimed_share"] <= 1
+    assert 0 <= feasibility["free_share_of_retimed"] <= 1
+    kinds = feasibility["first_collisions"]
+    known = {"robot-self", "robot-obstacle", "robot-floor", "ball-robot", "ball-obstacle"}
+    assert set(kinds) <= known | {"ball-floor"} and all(n > 0 for n in kinds.values()), kinds
+    assert list(kinds.values()) == sorted(kinds.values(), reverse=True)
+    assert (feasibility["free_share_of_retimed"] == 1) == (not kinds)
     if experiments["4"]["setup"] is not None:
         oracle = experiments["4"]["oracle"]
         assert 0 <= oracle["hits"] <= oracle["executed"] <= oracle["passed_checks"]

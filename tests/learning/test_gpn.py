@@ -186,6 +186,25 @@ def test_the_mode_seeking_term_spreads_the_flights(data, model) -> None:
     assert spread[2.0] > 1.1 * spread[0.0], spread
 
 
+def test_the_feasibility_term_keeps_the_throws_clear(data, model, tmp_path: Path) -> None:
+    from gpn_hil.planning.refine import CandidateRefiner
+
+    refiner = CandidateRefiner(model)
+    targets = data[1][:20]
+    base = dataclasses.replace(
+        SMALL_GPN, generator_steps=1, physics_weight=0.5, projection=True, epochs=6
+    )
+    shortfall = {}
+    for weight in (0.0, 5.0):
+        trainer = GPNTrainer(*data, dataclasses.replace(base, feasibility_weight=weight), model)
+        history = trainer.train(progress=False)
+        assert ("feasibility_shortfall" in history[-1]) == (weight > 0)
+        sampler = load_sampler(trainer.save(tmp_path / f"feasibility{weight}.pt"))
+        policies = sampler.sample(targets, 16, seed=0).policies.reshape(-1, 15)
+        shortfall[weight] = refiner.feasibility_shortfall(policies)[0].mean()
+    assert shortfall[5.0] < 0.5 * shortfall[0.0], shortfall
+
+
 def test_projection_as_flow_sampling_guidance(data, model, forward) -> None:
     # The shipped flow model, trained without the projection: applied when sampling.
     assert not load_sampler(shipped_data.FLOW).project
@@ -332,6 +351,7 @@ DEVICE_CONFIGS = {
         physics_weight=1.0,
         diversity_weight=1.0,
         range_weight=1.0,
+        feasibility_weight=1.0,
         projection=True,
     ),
 }

@@ -240,6 +240,43 @@ def test_refinement_keeps_the_arm_off_its_torso(refiner, model, projected_gpn_sa
     assert (body >= 0).mean() >= 0.9
 
 
+def test_the_feasibility_shortfall_penalises_what_fcl_and_ruckig_refuse(
+    refiner, model, projected_gpn_samples
+) -> None:
+    samples = projected_gpn_samples[0].reshape(-1, 15)
+    penalty, gradient = refiner.feasibility_shortfall(samples)
+    assert penalty.shape == (len(samples),) and gradient.shape == samples.shape
+    assert (penalty >= 0).all()
+    # The torso collisions python-fcl finds are penalised; most fcl-free, retimed throws not.
+    verdict = np.array(first_collisions(model, samples))
+    assert (penalty[verdict == "robot/torso"] > 0).mean() >= 0.75
+    good = checked(model, samples, ())
+    assert (penalty[good] == 0).mean() >= 0.6
+    assert np.all(gradient[penalty == 0] == 0)
+    # The gradient is the penalty's, by central differences along random directions.
+    rng = np.random.default_rng(0)
+    short = np.flatnonzero(penalty > 0)[:12]
+    step = 1e-6 * refiner.width
+    analytic, numeric = [], []
+    for row in short:
+        direction = rng.normal(size=15) * step
+        up, _ = refiner.feasibility_shortfall(samples[row] + direction)
+        down, _ = refiner.feasibility_shortfall(samples[row] - direction)
+        numeric.append((up[0] - down[0]) / 2)
+        analytic.append(gradient[row] @ direction)
+    # Exact where only the range's run-up and extremum are short; within 10 % where the
+    # refiner's linearisation holds something fixed (the follow-through's shared stop time, a
+    # hull's nearest face), as its null-space steps take it.
+    analytic, numeric = np.array(analytic), np.array(numeric)
+    relative = np.abs(analytic - numeric) / np.maximum(np.abs(numeric), 1e-15)
+    assert (relative < 1e-6).sum() >= 3 and relative.max() < 0.1, relative
+    # A small step against the gradient lowers it.
+    lowered, _ = refiner.feasibility_shortfall(
+        samples[short] - 0.01 * gradient[short] / np.linalg.norm(gradient[short], axis=1)[:, None]
+    )
+    assert np.mean(lowered < penalty[short]) >= 0.9
+
+
 def test_a_target_at_the_pedestal_is_aimed_where_a_ball_can_touch_down(refiner, model) -> None:
     # (−0.50, −0.20) is a grid target at the pedestal's back face (x = −0.50): a ball landing
     # on it would touch the pedestal. Its touchdown point is pushed out behind the face, and

@@ -7,10 +7,11 @@ expects; D(π, c) tells repertoire policies from generated ones. Loss (Eq. 2): t
 Beyond the paper (issue #15), each switchable in `GPNConfig`: the landing term on the policy's
 own landing through the differentiable forward model (`physics_weight`), a 1:1 update ratio,
 hinge loss and spectral norm in D, a mode-seeking term against collapse (`diversity_weight`), a
-joint-range term that keeps throws retimable (`range_weight`), and the landing projection as the
-generator's last layer (`projection`): the generator proposes a throw,
-`gpn_hil.throw.landing_projection` moves its release velocities to the nearest that land on c,
-and D judges the projected throw, so the game shapes only the spread of styles.
+joint-range term that keeps throws retimable (`range_weight`), a feasibility term on the
+refiner's range and body-clearance proxies with their analytic gradients (`feasibility_weight`),
+and the landing projection as the generator's last layer (`projection`): the generator
+proposes a throw, `gpn_hil.throw.landing_projection` moves its release velocities to the nearest
+that land on c, and D judges the projected throw, so the game shapes only the spread of styles.
 
 Policies are normalised to [−1, 1] by Baxter's limits and the generator ends in tanh, so every
 generated policy is inside the limits. Conditions are normalised by the training landing area.
@@ -22,6 +23,7 @@ generator updates per discriminator update.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -34,6 +36,9 @@ from gpn_hil.learning.generative.base import (
     mlp,
     network_signature,
 )
+
+if TYPE_CHECKING:
+    from gpn_hil.planning.refine import CandidateRefiner
 
 
 @dataclass(frozen=True)
@@ -62,6 +67,13 @@ class GPNConfig:
         range_weight: weight of the joint-range shortfall of the generated throws' run-up,
             approach and follow-through (`gpn_hil.throw.torch_plan`, rad²): ruckig refuses a
             throw whose path leaves the range, and nothing else in the game says so. 0: off.
+        feasibility_weight: weight of `CandidateRefiner.feasibility_shortfall` on the
+            generated throws (beyond the paper): how far their run-up, approach and
+            follow-through come within 0.05 rad of the joint range and their arm spheres and
+            flight within 5 mm of the robot's own torso and pedestal, rad + m, with the
+            refiner's analytic gradients. The discriminator alone does not keep a projected
+            generator on the feasible part of the repertoire's manifold (docs/models.md).
+            0: off.
         projection: end the generator in `LandingProjection` (beyond the paper): each policy's
             release velocities are moved, differentiably, to the nearest ones that land on c,
             so the adversarial game only shapes release poses and flight times, and the
@@ -83,6 +95,7 @@ class GPNConfig:
     spectral_norm: bool = False
     diversity_weight: float = 0.0
     range_weight: float = 0.0
+    feasibility_weight: float = 0.0
     projection: bool = False
     seed: int = 0
     checkpoint_every: int = 50
@@ -95,7 +108,11 @@ class GPNConfig:
         if (
             self.generator_steps < 1
             or min(
-                self.physics_weight, self.landing_weight, self.diversity_weight, self.range_weight
+                self.physics_weight,
+                self.landing_weight,
+                self.diversity_weight,
+                self.range_weight,
+                self.feasibility_weight,
             )
             < 0
         ):
@@ -146,12 +163,31 @@ class Discriminator(nn.Module):
         return self.net(torch.cat([policy, c], dim=1))[:, 0]
 
 
+class _Shortfall(torch.autograd.Function):
+    """`CandidateRefiner.feasibility_shortfall` as a torch operation: (K, 15) policies → (K,)
+    penalties, with the refiner's analytic gradient (computed in float64 on the CPU)."""
+
+    @staticmethod
+    def forward(ctx, policies: torch.Tensor, refiner: CandidateRefiner) -> torch.Tensor:
+        penalty, gradient = refiner.feasibility_shortfall(policies.detach().cpu().double().numpy())
+        ctx.save_for_backward(
+            torch.as_tensor(gradient, dtype=policies.dtype, device=policies.device)
+        )
+        return torch.as_tensor(penalty, dtype=policies.dtype, device=policies.device)
+
+    @staticmethod
+    def backward(ctx, grad_penalty: torch.Tensor) -> tuple[torch.Tensor, None]:
+        (gradient,) = ctx.saved_tensors
+        return grad_penalty[:, None] * gradient, None
+
+
 class GPNTrainer(PolicyModelTrainer):
     """Trains the GPN with Eq. 2; see `PolicyModelTrainer` for arguments and checkpoints.
 
     Epoch records: 'g_adversarial', 'landing_error_m' (Eq. 2's head term), 'physics_error_m'
     (the forward model's landing of the policies, when `physics_weight` > 0), 'mode_seeking_ratio'
-    (when `diversity_weight` > 0), 'range_shortfall_rad2' (when `range_weight` > 0), 'd_loss'.
+    (when `diversity_weight` > 0), 'range_shortfall_rad2' (when `range_weight` > 0),
+    'feasibility_shortfall' (when `feasibility_weight` > 0), 'd_loss'.
     """
 
     family = "gpn"
@@ -183,6 +219,11 @@ class GPNTrainer(PolicyModelTrainer):
             from gpn_hil.throw.torch_plan import TorchRangeCheck
 
             self._range = TorchRangeCheck(self.model, device=device)
+        self._feasibility = None
+        if config.feasibility_weight > 0:
+            from gpn_hil.planning.refine import CandidateRefiner
+
+            self._feasibility = CandidateRefiner(self.model)
         self._projection = None
         if config.projection:
             from gpn_hil.throw.landing_projection import LandingProjection
@@ -225,6 +266,10 @@ class GPNTrainer(PolicyModelTrainer):
             shortfall = self._range.shortfall(self.policy_from_unit(fake)).mean()
             loss = loss + self.config.range_weight * shortfall
             record["range_shortfall_rad2"] = shortfall.item()
+        if self._feasibility is not None:
+            shortfall = _Shortfall.apply(self.policy_from_unit(fake), self._feasibility).mean()
+            loss = loss + self.config.feasibility_weight * shortfall
+            record["feasibility_shortfall"] = shortfall.item()
         if self._forward is not None and self.config.diversity_weight > 0:
             # A second noise for the same conditions: the mode-seeking ratio of the pair, with
             # the distance taken between the two balls' flights (the diversity that is measured).
