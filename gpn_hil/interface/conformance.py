@@ -47,7 +47,12 @@ import numpy as np
 import zenoh
 
 from gpn_hil.interface import messages
-from gpn_hil.interface.arm import DriverState, ExecutionOutcome, throw_command
+from gpn_hil.interface.arm import (
+    DriverState,
+    ExecutionOutcome,
+    starts_away_from_the_arm,
+    throw_command,
+)
 from gpn_hil.motion.obstacles import BoxObstacle, ObstacleMap, ObstacleMapError
 from gpn_hil.motion.trajectory import JointTrajectory
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
@@ -729,11 +734,14 @@ class BadCommand:
         name: the family, e.g. "NaN position".
         payload: makes one such command (bytes for the throw key) from the driver under test.
         likely_cause: why a driver would accept it, told to its author.
+        reason_means: where clients act on this refusal, recognises its reason (None: any
+            reason will do).
     """
 
     name: str
     payload: Callable[[DriverUnderTest], bytes]
     likely_cause: str
+    reason_means: Callable[[str], bool] | None = None
 
 
 def _corrupted(change: Callable[[object, object], None]) -> Callable[[DriverUnderTest], bytes]:
@@ -782,7 +790,13 @@ def _velocity_beyond_limit(command, limits) -> None:
 
 
 def _start_jump(command, limits) -> None:
-    command.trajectory.points[0].positions[0] += 0.3
+    # The whole trajectory moved 0.3 rad on one joint, toward the middle of its range: the
+    # motion is as valid as before, only the start is not where the arm is.
+    joint = RIGHT_ARM_JOINTS.index(command.trajectory.joint_names[0])
+    middle = (limits.lower[joint] + limits.upper[joint]) / 2
+    shift = 0.3 if command.trajectory.points[0].positions[0] < middle else -0.3
+    for point in command.trajectory.points:
+        point.positions[0] += shift
 
 
 def _stale_stamp(command, limits) -> None:
@@ -844,6 +858,7 @@ BAD_COMMANDS = (
         _corrupted(_start_jump),
         "refuse a trajectory whose first point is more than 0.05 rad from the present position, "
         "taken from the arm's own feedback (joint_state()), never from the commanded values",
+        starts_away_from_the_arm,
     ),
     BadCommand(
         "stale command",
@@ -895,6 +910,12 @@ def check_refuses(driver: DriverUnderTest, bad: BadCommand) -> str:
         + DRIVER_SERVER_HINT,
     )
     reason = driver.status.reason
+    require(
+        bad.reason_means is None or bad.reason_means(reason),
+        f"refused, but not in the words clients act on: {reason!r}",
+        "word the refusal as gpn_hil.interface.arm.validate_throw does: clients act on it "
+        "(on a start jump the planner homes the arm and resends); " + DRIVER_SERVER_HINT,
+    )
     require(
         driver.state != DriverState.FAULT,
         f"the driver went to fault during the probe ({reason})",
