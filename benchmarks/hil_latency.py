@@ -18,6 +18,7 @@ script run with TREE first on the path), so both see the same machine load, and 
 their p50 and p99 is printed (issue #15's target: p99 ≤ 0.5× the landed code's).
 
     python benchmarks/hil_latency.py [--requests 40] [--throws 8] [--against TREE --rounds 2]
+        [--model CHECKPOINT]
 """
 
 from __future__ import annotations
@@ -46,8 +47,8 @@ def targets(count: int, seed: int) -> np.ndarray:
     return landing[np.random.default_rng(seed).choice(len(landing), count, replace=False)]
 
 
-def request_latency(count: int) -> np.ndarray:
-    with local_stack(fast=True) as endpoint:
+def request_latency(count: int, model: str | None = None) -> np.ndarray:
+    with local_stack(fast=True, model=model) as endpoint:
         return request_latencies(endpoint, targets(count, 1))
 
 
@@ -80,7 +81,7 @@ def request_latencies(endpoint: str, picks: np.ndarray) -> np.ndarray:
     return np.array(latencies)
 
 
-def realtime_session(count: int) -> tuple[np.ndarray, np.ndarray]:
+def realtime_session(count: int, model: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     states: list[float] = []
     first_sample: dict[int, float] = {}
     releases: dict[int, float] = {}
@@ -99,7 +100,10 @@ def realtime_session(count: int) -> tuple[np.ndarray, np.ndarray]:
         if msg.final:
             landed.setdefault(msg.throw_id, time.time())
 
-    with local_stack(fast=False) as endpoint, open_session(connect=[endpoint]) as session:
+    with (
+        local_stack(fast=False, model=model) as endpoint,
+        open_session(connect=[endpoint]) as session,
+    ):
         for key, callback in (
             (messages.JOINT_STATES_KEY, lambda s: states.append(time.monotonic())),
             (messages.GROUND_TRUTH_KEY, on_truth),
@@ -120,10 +124,13 @@ def realtime_session(count: int) -> tuple[np.ndarray, np.ndarray]:
     return np.diff(np.array(states)), np.array(delays)
 
 
-def latency_on(tree: Path, count: int) -> np.ndarray:
-    """s, (1) measured on the stack of the checkout at `tree` (this script, its code first)."""
+def latency_on(tree: Path, count: int, model: str | None = None) -> np.ndarray:
+    """s, (1) measured on the stack of the checkout at `tree` (this script, its code first),
+    with the planner's `model` (None: that checkout's default)."""
     environment = {**os.environ, "PYTHONPATH": str(tree)}
     command = [sys.executable, str(Path(__file__).resolve()), "--requests", str(count)]
+    if model is not None:
+        command += ["--model", model]
     result = subprocess.run(
         [*command, "--latencies-only"], cwd=tree, env=environment, capture_output=True, text=True
     )
@@ -132,7 +139,7 @@ def latency_on(tree: Path, count: int) -> np.ndarray:
     return np.array(json.loads(result.stdout.splitlines()[-1]))
 
 
-def planning_share(picks: np.ndarray, request_p50_ms: float) -> None:
+def planning_share(picks: np.ndarray, request_p50_ms: float, model: str) -> None:
     """Print where the daemon's planner spends a first attempt on each of (N, 2) `picks`."""
     import torch
 
@@ -142,7 +149,7 @@ def planning_share(picks: np.ndarray, request_p50_ms: float) -> None:
     from gpn_hil.robot.baxter import BaxterModel
 
     torch.set_num_threads(1)  # as the daemon
-    planner = CandidatePlanner(load_live_sampler(str(shipped.FLOW)), BaxterModel())
+    planner = CandidatePlanner(load_live_sampler(model), BaxterModel())
     plans: list[Plan] = []
 
     def execute(number: int, plan: Plan):
@@ -183,18 +190,25 @@ def main() -> None:
     )
     parser.add_argument("--rounds", type=int, default=2, help="alternations with --against")
     parser.add_argument(
+        "--model",
+        help="this tree's planner checkpoint (default: the planner's own default); --against's "
+        "tree runs its default",
+    )
+    parser.add_argument(
         "--latencies-only", action="store_true", help="print (1)'s latencies as JSON and stop"
     )
     args = parser.parse_args()
     if args.latencies_only:
-        print(json.dumps(request_latency(args.requests).tolist()))
+        print(json.dumps(request_latency(args.requests, args.model).tolist()))
         return
     here = Path(__file__).resolve().parents[1]
     mine: list[np.ndarray] = []
     theirs: list[np.ndarray] = []
     for _ in range(args.rounds if args.against else 1):
         mine.append(
-            latency_on(here, args.requests) if args.against else request_latency(args.requests)
+            latency_on(here, args.requests, args.model)
+            if args.against
+            else request_latency(args.requests, args.model)
         )
         if args.against:
             theirs.append(latency_on(args.against.resolve(), args.requests))
@@ -210,8 +224,12 @@ def main() -> None:
             f"  {args.against} ({len(other)} requests, alternating rounds): {describe(other)}; "
             f"ratio p50 {ratio[0]:.2f}, p99 {ratio[1]:.2f} (target p99 ≤ 0.5)"
         )
-    planning_share(targets(args.requests, 1), float(np.percentile(latency, 50)))
-    gaps, delays = realtime_session(args.throws)
+    from gpn_hil.hil.planner_daemon import build_parser as planner_parser
+
+    model = args.model or planner_parser().get_default("model")
+    print(f"this tree's planner model: {model}")
+    planning_share(targets(args.requests, 1), float(np.percentile(latency, 50)), model)
+    gaps, delays = realtime_session(args.throws, args.model)
     gaps_ms = gaps * 1e3
     print(
         f"joint states: {1e3 / np.mean(gaps_ms):.1f} Hz over {gaps.sum():.0f} s; inter-arrival "

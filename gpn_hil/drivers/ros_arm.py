@@ -41,6 +41,9 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 AT_START_RAD = 0.02  # how close to the start pose homing must end
+# Moves a home may make: an arm that lags its commands (a loaded controller, a joint that meets
+# resistance) ends its first move short; each further move starts from where it was measured.
+HOME_MOVES = 3
 
 
 class RobotDisagreesError(ConnectionError):
@@ -159,13 +162,18 @@ class RosArmDriver(ArmDriver):
         return report
 
     def home(self, monitor: Monitor) -> ExecutionReport:
-        """Drive to the start pose from where the arm is, then close the gripper."""
+        """Drive to the start pose from where the arm is, then close the gripper. Completed
+        only where the measured pose ends within `AT_START_RAD` of it: a move that ends short
+        is followed by another from the measured pose, up to `HOME_MOVES`, and then the home is
+        reported stopped with how far off the arm is."""
         self._stop.clear()
-        fault = self.feed.fault()
-        if fault is not None:  # where the arm is, is not known
-            return ExecutionReport(ExecutionOutcome.STOPPED, f"robot fault: {fault}")
-        _, q, _ = self.feed.latest()
-        if np.abs(q - self.model.start_pose).max() > AT_START_RAD / 2:
+        for _ in range(HOME_MOVES):
+            fault = self.feed.fault()
+            if fault is not None:  # where the arm is, is not known
+                return ExecutionReport(ExecutionOutcome.STOPPED, f"robot fault: {fault}")
+            _, q, _ = self.feed.latest()
+            if np.abs(q - self.model.start_pose).max() <= AT_START_RAD / 2:
+                break
             try:
                 move = move_to(self.model, q, self.model.start_pose, self.period, self.return_speed)
             except RetimingRefusedError as exc:
@@ -173,6 +181,16 @@ class RosArmDriver(ArmDriver):
             report = self._run(move, None, monitor)
             if report.outcome != ExecutionOutcome.COMPLETED:
                 return report
+        else:
+            _, q, _ = self.feed.latest()
+            away = np.abs(q - self.model.start_pose)
+            if away.max() > AT_START_RAD:
+                joint = self.feed.arm_joints[int(away.argmax())]
+                return ExecutionReport(
+                    ExecutionOutcome.STOPPED,
+                    f"the arm did not follow the move home: after {HOME_MOVES} moves {joint} is "
+                    f"{away.max():.3f} rad from the start pose",
+                )
         self._gripper(False)
         return ExecutionReport(ExecutionOutcome.COMPLETED)
 

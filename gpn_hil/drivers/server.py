@@ -34,12 +34,15 @@ import zenoh
 
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import (
+    HOME_REFUSED,
+    HOMING_REASON,
     ArmDriver,
     CommandRejectedError,
     DriverState,
     ExecutionOutcome,
     ExecutionReport,
     SafetySettings,
+    home_ended_reason,
     joint_state_msg,
     validate_throw,
 )
@@ -323,16 +326,16 @@ class DriverServer:
             self._refuse(f"bad home command: {exc}")
             return
         if self.state != DriverState.IDLE:
-            self._refuse(f"home refused: the driver is {self.state} ({self.reason})")
+            self._refuse(f"{HOME_REFUSED}: the driver is {self.state} ({self.reason})")
             return
-        self._set(DriverState.EXECUTING, "driving to the start pose")
+        self._set(DriverState.EXECUTING, HOMING_REASON)
         # Only the e-stop can stop a homing move: no planner sends heartbeats for it.
         report = self.driver.home(lambda t, q, qd: not self._estop.is_set())
         logger.info("home: %s %s", report.outcome, report.reason)
         if self._estop.is_set():
             self._set(DriverState.ESTOP, "e-stop engaged")
         else:
-            self._set(DriverState.IDLE, f"home: {report.outcome} {report.reason}".strip())
+            self._set(DriverState.IDLE, home_ended_reason(report))
 
     def _handle_throw(self, payload: bytes) -> None:
         try:

@@ -27,7 +27,13 @@ import numpy as np
 
 from gpn_hil.hil.stack import wait_for, wait_until_matched
 from gpn_hil.interface import messages
-from gpn_hil.interface.arm import DriverState, right_arm_positions
+from gpn_hil.interface.arm import (
+    HOME_ENDED,
+    HOME_REFUSED,
+    HOMING_REASON,
+    DriverState,
+    right_arm_positions,
+)
 from gpn_hil.interface.bus import declare_publisher
 from gpn_hil.robot.baxter import BaxterModel
 
@@ -49,6 +55,17 @@ class ArmCommandOutcome:
     message: str
 
 
+@dataclass
+class _HomeProgress:
+    """What the driver's statuses have said about one home command (`ArmCommands.home`), read
+    from every status as it arrives so that none is missed between two polls."""
+
+    rejected_before: int  # the driver's refusal count when the home was put
+    refusal: str = ""  # the driver's reason, if it refused the home
+    moving: bool = False  # the driver has said it drives to the start pose
+    ended: str = ""  # "<state> (<reason>)" once it has stopped saying so
+
+
 class ArmCommands:
     """E-stop, release and home over an open zenoh session.
 
@@ -61,6 +78,7 @@ class ArmCommands:
         self._lock = threading.Lock()
         self._status = None  # the latest DriverStatus
         self._joints: np.ndarray | None = None  # the latest joint positions, rad (7,)
+        self._home_progress: _HomeProgress | None = None  # while `home` waits
         self._start = BaxterModel().start_pose
         self._estop = declare_publisher(session, messages.ESTOP_KEY)
         self._release = declare_publisher(session, messages.ESTOP_RELEASE_KEY)
@@ -76,6 +94,17 @@ class ArmCommands:
             return
         with self._lock:
             self._status = status
+            if self._home_progress is not None:
+                self._follow_home(self._home_progress, status)
+
+    @staticmethod
+    def _follow_home(progress: _HomeProgress, status) -> None:
+        if status.rejected > progress.rejected_before and status.reason.startswith(HOME_REFUSED):
+            progress.refusal = progress.refusal or status.reason
+        elif status.state == DriverState.EXECUTING and status.reason == HOMING_REASON:
+            progress.moving = True
+        elif progress.moving and not progress.ended:
+            progress.ended = f"{status.state} ({status.reason})"
 
     def _on_joints(self, sample) -> None:
         positions = right_arm_positions(sample.payload.to_bytes())
@@ -124,7 +153,9 @@ class ArmCommands:
 
     def home(self, timeout_s: float = 30.0) -> ArmCommandOutcome:
         """Put an Empty on robot/right_arm/home and wait until the driver is idle with the arm
-        within `HOME_TOLERANCE_RAD` of the start pose; `timeout_s` bounds the whole call."""
+        within `HOME_TOLERANCE_RAD` of the start pose; `timeout_s` bounds the whole call. A home
+        the driver refuses (it is not idle) or whose move ends short (an e-stop, the backend's
+        own stop) is answered as soon as the driver says so, with its reason."""
         with self._lock:
             self._joints = None  # only positions heard during this call count
         joints = self.session.declare_subscriber(messages.JOINT_STATES_KEY, self._on_joints)
@@ -132,6 +163,8 @@ class ArmCommands:
             return self._home_with_joint_states(timeout_s)
         finally:
             joints.undeclare()
+            with self._lock:
+                self._home_progress = None
 
     def _home_with_joint_states(self, timeout_s: float) -> ArmCommandOutcome:
         def heard() -> bool:
@@ -147,6 +180,10 @@ class ArmCommands:
             return ArmCommandOutcome(False, "no arm driver answers on this endpoint")
         if not wait_until_matched(self._home, timeout=left()):
             return ArmCommandOutcome(False, self._unheard(self._home))
+        with self._lock:
+            assert self._status is not None  # heard() held
+            progress = _HomeProgress(int(self._status.rejected))
+            self._home_progress = progress
         self._home.put(messages.encode(messages.message_type("std_msgs/msg/Empty")()))
 
         def at_start() -> bool:
@@ -156,8 +193,22 @@ class ArmCommands:
             away = float(np.abs(joints - self._start).max())
             return away < HOME_TOLERANCE_RAD and status.state == DriverState.IDLE
 
-        if wait_for(at_start, left()):
+        def answered() -> bool:
+            with self._lock:
+                failed = progress.refusal or (
+                    progress.ended and not progress.ended.startswith(f"idle ({HOME_ENDED}completed")
+                )
+            return bool(failed) or at_start()
+
+        wait_for(answered, left())
+        with self._lock:
+            refusal, ended = progress.refusal, progress.ended
+        if refusal:
+            return ArmCommandOutcome(False, refusal)  # "home refused: the driver is ..."
+        if at_start():
             return ArmCommandOutcome(True, "the arm is at the start pose")
+        if ended:
+            return ArmCommandOutcome(False, f"the home move ended short: driver {ended}")
         return ArmCommandOutcome(False, f"not at the start pose: driver {self._describe()}")
 
     def close(self) -> None:

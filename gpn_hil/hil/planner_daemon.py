@@ -204,7 +204,9 @@ class PlannerDaemon:
                 self._abort.set()
         logger.warning("cancel for request %r", cancel.request_id)
 
-    def _is_cancelled(self, request_id: str) -> bool:
+    def is_cancelled(self, request_id: str) -> bool:
+        """Whether a cancel for `request_id` has arrived that no serving of it has ended with
+        yet (a cancel is for one serving of its id)."""
         with self._lock:
             return request_id in self._cancelled
 
@@ -381,7 +383,7 @@ class PlannerDaemon:
             () if request.obstacles is None else tuple(request.obstacles.obstacles),
             request.adapt,
             seed=request.seed,
-            cancelled=lambda: self._is_cancelled(request.request_id),
+            cancelled=lambda: self.is_cancelled(request.request_id),
             evidence=evidence,
             request_id=request.request_id,
         )
@@ -399,7 +401,7 @@ class PlannerDaemon:
 
         hit = loop.run(report)
         last = loop.attempts[-1] if loop.attempts else None
-        if not hit and self._is_cancelled(request.request_id):
+        if not hit and self.is_cancelled(request.request_id):
             return RequestResult(
                 request.request_id,
                 RequestStatus.CANCELLED,

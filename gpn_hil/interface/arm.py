@@ -242,6 +242,20 @@ def starts_away_from_the_arm(reason: str) -> bool:
     return "the first point is" in reason and _AWAY_FROM_ARM in reason
 
 
+# How the driver server words a home on robot/status, so that a client that asked for one
+# (`ArmCommands.home`) can tell a refused or failed home at once instead of waiting it out: the
+# reason while the arm drives home, the start of a refused home's reason, and the start of the
+# reason once the move has ended ("home: completed", "home: stopped <why>").
+HOMING_REASON = "driving to the start pose"
+HOME_REFUSED = "home refused"
+HOME_ENDED = "home: "
+
+
+def home_ended_reason(report: ExecutionReport) -> str:
+    """The idle driver's reason once a home move has ended as `report` says."""
+    return f"{HOME_ENDED}{report.outcome} {report.reason}".strip()
+
+
 def validate_throw(
     msg,
     limits: JointLimits,

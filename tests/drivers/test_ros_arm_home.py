@@ -1,0 +1,87 @@
+"""`RosArmDriver.home` is completed only where the measured arm is back at the start pose: an arm
+that lags its commands (a loaded controller; a starved emulated robot, measured under load in
+the VELOCITY 500 Hz conformance run) gets further moves from where it is, then a stop that says
+how far off it is. The arm here is a backend whose joint states follow its commands only from
+a chosen move on."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from gpn_hil.drivers.joint_feed import JointFeed
+from gpn_hil.drivers.ros_arm import HOME_MOVES, RosArmDriver
+from gpn_hil.interface.arm import ExecutionOutcome
+from gpn_hil.motion.trajectory import JointTrajectory
+from gpn_hil.robot.config import RIGHT_ARM_JOINTS
+
+AWAY_RAD = 0.2  # right_w0 off the start pose
+
+
+class LaggingArm(RosArmDriver):
+    """Joint states that follow the commanded positions from move `follows_from` (1-based) on;
+    None: the arm never moves. The states are reported at every command (no wire)."""
+
+    backend = "lagging"
+
+    def __init__(self, model, follows_from: int | None) -> None:
+        super().__init__(
+            model,
+            session=None,
+            feed=JointFeed(RIGHT_ARM_JOINTS, timeout_s=600.0),
+            loop_hz=100.0,
+            return_speed=1.0,
+            startup_timeout_s=1.0,
+        )
+        self.follows_from = follows_from
+        self.moves = 0
+        self.q = model.start_pose.copy()
+        self.q[4] += AWAY_RAD
+        self._report()
+
+    def _report(self) -> None:
+        self.feed.update(time.time(), RIGHT_ARM_JOINTS, self.q, np.zeros(7))
+
+    def _declare(self) -> None:
+        pass
+
+    def _begin(self, trajectory: JointTrajectory) -> float:
+        self.moves += 1
+        return time.time()
+
+    def _tick(self, trajectory: JointTrajectory, t: float, q: np.ndarray) -> None:
+        if self.follows_from is not None and self.moves >= self.follows_from:
+            self.q = trajectory.interpolate(np.array([t]))[0][0]
+        self._report()
+
+    def _hold(self, q: np.ndarray) -> None:
+        if self.follows_from is not None and self.moves >= self.follows_from:
+            self.q = np.asarray(q, float).copy()
+        self._report()
+
+    def _gripper(self, open_: bool) -> None:
+        pass
+
+
+def keep_going(t: float, q: np.ndarray, qd: np.ndarray) -> bool:
+    return True
+
+
+def test_a_home_the_arm_does_not_follow_is_stopped_with_how_far_off_it_is(model) -> None:
+    arm = LaggingArm(model, follows_from=None)
+    report = arm.home(keep_going)
+    assert report.outcome == ExecutionOutcome.STOPPED
+    assert report.reason == (
+        f"the arm did not follow the move home: after {HOME_MOVES} moves right_w0 is "
+        f"{AWAY_RAD:.3f} rad from the start pose"
+    ), report.reason
+    assert arm.moves == HOME_MOVES
+
+
+def test_a_home_that_ends_short_moves_again_from_where_the_arm_is(model) -> None:
+    arm = LaggingArm(model, follows_from=2)
+    report = arm.home(keep_going)
+    assert report.outcome == ExecutionOutcome.COMPLETED, report
+    assert arm.moves == 2
+    assert np.abs(arm.q - model.start_pose).max() < 1e-6
