@@ -1,18 +1,18 @@
 """Baxter (ROS 1, through zenoh-bridge-ros1) as an `ArmDriver` backend.
 
-While a throw runs, the driver streams `baxter_core_msgs/JointCommand` for the limb at
-`rate_hz` (100–800 Hz) in the configured mode: POSITION and RAW_POSITION send the trajectory's
-positions, VELOCITY its velocities plus `velocity_gain` × the position error. At connect it sets
-the limb's command timeout (`/robot/limb/<limb>/joint_command_timeout`, std_msgs/Float64): when
-commands stop for that long, Baxter holds its position on its own. It also sets the limb's
-position speed ratio (`/robot/limb/<limb>/set_speed_ratio`, std_msgs/Float64,
-`position_speed_ratio`), at connect and again before every motion: Baxter moves in POSITION
-mode at no more than that share of each joint's maximum speed, 0.3 until told otherwise
-(baxter_interface's `Limb.set_joint_position_speed`), so a throw streamed in POSITION mode would
-run at under a third of its speed. The planner's trajectories are already inside the joints'
-limits. At the release instant it opens the gripper with `baxter_core_msgs/EndEffectorCommand`
-(command "go", position 100, as baxter_interface's Gripper.open does), and it reads
-`/robot/joint_states`.
+While a throw runs, the driver streams `baxter_core_msgs/JointCommand` for the limb at `rate_hz`
+(100–800 Hz) in the configured mode: POSITION and RAW_POSITION send the trajectory's positions,
+VELOCITY its velocities plus `velocity_gain` × the position error, within the joints' velocity
+limits. At connect it sets the limb's command timeout
+(`/robot/limb/<limb>/joint_command_timeout`, std_msgs/Float64): when commands stop for that
+long, Baxter holds its position on its own. It also sets the limb's position speed ratio
+(`/robot/limb/<limb>/set_speed_ratio`, std_msgs/Float64, `position_speed_ratio`), at connect and
+again before every motion: Baxter moves in POSITION mode at no more than that share of each
+joint's maximum speed, 0.3 until told otherwise (baxter_interface's
+`Limb.set_joint_position_speed`), so a throw streamed in POSITION mode would run at under a
+third of its speed. The planner's trajectories are already inside the joints' limits. At the
+release instant it opens the gripper with `baxter_core_msgs/EndEffectorCommand` (command "go",
+position 100, as baxter_interface's Gripper.open does), and it reads `/robot/joint_states`.
 
 Every message is ROS 1-serialised on the key zenoh-bridge-ros1 gives the topic
 (`gpn_hil.interface.ros1`). The bring-up on a real robot is in docs/real_arms.md.
@@ -65,7 +65,8 @@ class BaxterConfig:
         mode: 'POSITION', 'VELOCITY' or 'RAW_POSITION' (JointCommand modes).
         rate_hz: JointCommand rate while a trajectory runs, 100–800 Hz.
         command_timeout_s: Baxter holds position when commands stop this long (its default 0.2).
-        velocity_gain: 1/s, position-error feedback added in VELOCITY mode.
+        velocity_gain: 1/s, position-error feedback added in VELOCITY mode (the sum is
+            clipped to the joints' velocity limits).
         gripper_id: the gripper's hardware id (EndEffectorState.id on
             /robot/end_effector/<limb>_gripper/state; 65538 for the electric gripper).
         state_timeout_s: joint states silent this long are a fault (Baxter sends 100 Hz).
@@ -186,7 +187,12 @@ class BaxterDriver(RosArmDriver):
     def _tick(self, trajectory: JointTrajectory, t: float, q: np.ndarray) -> None:
         q_ref, qd_ref = (x[0] for x in trajectory.interpolate(np.array([t]))[:2])
         if self._mode == ros1.VELOCITY_MODE:
-            self._send(self._mode, qd_ref + self.config.velocity_gain * (q_ref - q))
+            # Within the joints' velocity limits, however far behind the arm is: the feedback
+            # on a lagging arm (a loaded host, stale joint states) asked for several times the
+            # limits, and the arm it drove ended up to 3 rad off its start pose.
+            top = self.limits.velocity
+            command = qd_ref + self.config.velocity_gain * (q_ref - q)
+            self._send(self._mode, np.clip(command, -top, top))
         else:
             self._send(self._mode, q_ref)
 

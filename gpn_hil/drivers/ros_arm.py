@@ -44,6 +44,10 @@ AT_START_RAD = 0.02  # how close to the start pose homing must end
 # Moves a home may make: an arm that lags its commands (a loaded controller, a joint that meets
 # resistance) ends its first move short; each further move starts from where it was measured.
 HOME_MOVES = 3
+# A move's end is measured once the arm has settled: every joint slower than this, or after
+# `SETTLE_S` (a lagging arm is still moving when its commands end).
+SETTLED_RAD_S = 0.02
+SETTLE_S = 1.0
 
 
 class RobotDisagreesError(ConnectionError):
@@ -156,8 +160,13 @@ class RosArmDriver(ArmDriver):
             return report
         home = self.home(monitor)
         if home.outcome != ExecutionOutcome.COMPLETED:
+            # The throw itself completed and its ball flew: a home that stops short does not
+            # unmake that. The arm stands away from the start pose, so the next throw is
+            # refused until it is homed (the planner does that, `home_when_away`).
             return ExecutionReport(
-                home.outcome, f"driving home: {home.reason}", report.release_time
+                report.outcome,
+                f"then driving home: {home.outcome} {home.reason}",
+                report.release_time,
             )
         return report
 
@@ -168,9 +177,9 @@ class RosArmDriver(ArmDriver):
         reported stopped with how far off the arm is."""
         self._stop.clear()
         for _ in range(HOME_MOVES):
-            fault = self.feed.fault()
-            if fault is not None:  # where the arm is, is not known
-                return ExecutionReport(ExecutionOutcome.STOPPED, f"robot fault: {fault}")
+            stopped = self._settle(monitor)
+            if stopped is not None:
+                return stopped
             _, q, _ = self.feed.latest()
             if np.abs(q - self.model.start_pose).max() <= AT_START_RAD / 2:
                 break
@@ -182,6 +191,9 @@ class RosArmDriver(ArmDriver):
             if report.outcome != ExecutionOutcome.COMPLETED:
                 return report
         else:
+            stopped = self._settle(monitor)
+            if stopped is not None:
+                return stopped
             _, q, _ = self.feed.latest()
             away = np.abs(q - self.model.start_pose)
             if away.max() > AT_START_RAD:
@@ -193,6 +205,23 @@ class RosArmDriver(ArmDriver):
                 )
         self._gripper(False)
         return ExecutionReport(ExecutionOutcome.COMPLETED)
+
+    def _settle(self, monitor: Monitor) -> ExecutionReport | None:
+        """Wait, at the loop's rate, until every joint is slower than `SETTLED_RAD_S` or for
+        `SETTLE_S`: None then, or how the wait was stopped (a fault, the monitor, `stop`), with
+        the arm told to hold."""
+        deadline = time.time() + SETTLE_S
+        while True:
+            fault = self.feed.fault()
+            if fault is not None:  # where the arm is, is not known
+                return ExecutionReport(ExecutionOutcome.STOPPED, f"robot fault: {fault}")
+            _, q, qd = self.feed.latest()
+            if self._stop.is_set() or not monitor(0.0, q, qd):
+                self._hold(q)
+                return ExecutionReport(ExecutionOutcome.STOPPED, "stopped")
+            if np.abs(qd).max() < SETTLED_RAD_S or time.time() > deadline:
+                return None
+            time.sleep(self.period)
 
     def _run(
         self, trajectory: JointTrajectory, release_time: float | None, monitor: Monitor

@@ -58,12 +58,22 @@ class ArmCommandOutcome:
 @dataclass
 class _HomeProgress:
     """What the driver's statuses have said about one home command (`ArmCommands.home`), read
-    from every status as it arrives so that none is missed between two polls."""
+    from every status as it arrives so that none is missed between two polls. Statuses are
+    ordered by their stamps (the driver's clock): its 10 Hz status thread may send one built
+    before the home began after one built once it had."""
 
     rejected_before: int  # the driver's refusal count when the home was put
     refusal: str = ""  # the driver's reason, if it refused the home
-    moving: bool = False  # the driver has said it drives to the start pose
-    ended: str = ""  # "<state> (<reason>)" once it has stopped saying so
+    moving_since: float | None = None  # stamp of the first "driving to the start pose", s
+    ended: str = ""  # "<state> (<reason>)" of the first end of the move stamped after that
+
+    def failure(self) -> str:
+        """Why the home has not brought the arm back, as the driver said ("": nothing yet)."""
+        if self.refusal:
+            return self.refusal  # "home refused: the driver is ..."
+        if self.ended and not self.ended.startswith(f"{DriverState.IDLE} ({HOME_ENDED}completed"):
+            return f"the home move ended short: driver {self.ended}"
+        return ""
 
 
 class ArmCommands:
@@ -79,6 +89,7 @@ class ArmCommands:
         self._status = None  # the latest DriverStatus
         self._joints: np.ndarray | None = None  # the latest joint positions, rad (7,)
         self._home_progress: _HomeProgress | None = None  # while `home` waits
+        self._homing = threading.Lock()  # one home at a time through this object
         self._start = BaxterModel().start_pose
         self._estop = declare_publisher(session, messages.ESTOP_KEY)
         self._release = declare_publisher(session, messages.ESTOP_RELEASE_KEY)
@@ -99,11 +110,23 @@ class ArmCommands:
 
     @staticmethod
     def _follow_home(progress: _HomeProgress, status) -> None:
+        stamp = messages.seconds(status.header.stamp)
         if status.rejected > progress.rejected_before and status.reason.startswith(HOME_REFUSED):
             progress.refusal = progress.refusal or status.reason
         elif status.state == DriverState.EXECUTING and status.reason == HOMING_REASON:
-            progress.moving = True
-        elif progress.moving and not progress.ended:
+            if progress.moving_since is None or stamp < progress.moving_since:
+                progress.moving_since = stamp
+        elif (
+            progress.moving_since is not None
+            and stamp >= progress.moving_since
+            and not progress.ended
+            # The move's own end, or what stops it; not a refusal of some other message,
+            # which changes the reason of an executing driver.
+            and (
+                (status.state == DriverState.IDLE and status.reason.startswith(HOME_ENDED))
+                or status.state in (DriverState.ESTOP, DriverState.FAULT)
+            )
+        ):
             progress.ended = f"{status.state} ({status.reason})"
 
     def _on_joints(self, sample) -> None:
@@ -155,16 +178,21 @@ class ArmCommands:
         """Put an Empty on robot/right_arm/home and wait until the driver is idle with the arm
         within `HOME_TOLERANCE_RAD` of the start pose; `timeout_s` bounds the whole call. A home
         the driver refuses (it is not idle) or whose move ends short (an e-stop, the backend's
-        own stop) is answered as soon as the driver says so, with its reason."""
-        with self._lock:
-            self._joints = None  # only positions heard during this call count
-        joints = self.session.declare_subscriber(messages.JOINT_STATES_KEY, self._on_joints)
-        try:
-            return self._home_with_joint_states(timeout_s)
-        finally:
-            joints.undeclare()
+        own stop) is answered as soon as the driver says so, with its reason.
+
+        The driver's statuses do not say whose home it runs: a home another client asked for
+        while this one waits is followed as if it were this one's (it drives the same arm to
+        the same pose; this one's own home then follows it, from the start pose)."""
+        with self._homing:
             with self._lock:
-                self._home_progress = None
+                self._joints = None  # only positions heard during this call count
+            joints = self.session.declare_subscriber(messages.JOINT_STATES_KEY, self._on_joints)
+            try:
+                return self._home_with_joint_states(timeout_s)
+            finally:
+                joints.undeclare()
+                with self._lock:
+                    self._home_progress = None
 
     def _home_with_joint_states(self, timeout_s: float) -> ArmCommandOutcome:
         def heard() -> bool:
@@ -193,22 +221,15 @@ class ArmCommands:
             away = float(np.abs(joints - self._start).max())
             return away < HOME_TOLERANCE_RAD and status.state == DriverState.IDLE
 
-        def answered() -> bool:
+        def failure() -> str:
             with self._lock:
-                failed = progress.refusal or (
-                    progress.ended and not progress.ended.startswith(f"idle ({HOME_ENDED}completed")
-                )
-            return bool(failed) or at_start()
+                return progress.failure()
 
-        wait_for(answered, left())
-        with self._lock:
-            refusal, ended = progress.refusal, progress.ended
-        if refusal:
-            return ArmCommandOutcome(False, refusal)  # "home refused: the driver is ..."
+        wait_for(lambda: bool(failure()) or at_start(), left())
+        if failure():
+            return ArmCommandOutcome(False, failure())
         if at_start():
             return ArmCommandOutcome(True, "the arm is at the start pose")
-        if ended:
-            return ArmCommandOutcome(False, f"the home move ended short: driver {ended}")
         return ArmCommandOutcome(False, f"not at the start pose: driver {self._describe()}")
 
     def close(self) -> None:

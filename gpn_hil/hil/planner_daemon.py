@@ -124,10 +124,12 @@ class PlannerDaemon:
             start pose (a throw stopped by the watchdog or an e-stop leaves a real arm where it
             stopped; a drive home may end short), home the arm (`ArmCommands.home`, the
             driver's own jerk-limited move, which only an idle driver makes) and send the throw
-            once more; the attempt's reason says so. At most one failed homing per request:
-            after it, the request's later attempts are refused as the driver refuses them.
-            False: the attempt is refused, and every later one too until the operator homes the
-            arm (`gpn-hil home`).
+            once more; the attempt's reason says so. After a homing fails, the planner homes
+            the arm no more (an arm that does not follow its moves is not moved again and
+            again) until a throw is accepted, i.e. until the operator has brought it back
+            (`gpn-hil home`): the attempts are refused as the driver refuses them, with the
+            failed homing's message. False: the attempt is refused, and every later one too
+            until the operator homes the arm.
         home_timeout_s: how long that homing may take.
     """
 
@@ -154,7 +156,7 @@ class PlannerDaemon:
         self.arm = ArmClient(session)
         self.home_timeout_s = home_timeout_s
         self._arm_commands = ArmCommands(session) if home_when_away else None
-        self._homing_failed_in: str | None = None  # the request whose homing failed
+        self._homing_failure = ""  # why the last homing failed, until a throw is accepted
         self._attempts = declare_publisher(session, messages.ATTEMPTS_KEY)
         self._results = declare_publisher(session, messages.RESULTS_KEY)
         self._evidence = declare_publisher(session, messages.EVIDENCE_KEY)
@@ -274,24 +276,30 @@ class PlannerDaemon:
             execution = self.arm.run(
                 throw_id, sent.trajectory, sent.release_time, abort=self._abort
             )
+            self._homing_failure = ""  # the arm was where the throw starts
             return throw_id, execution, ""
         except CommandRefusedError as exc:
+            refusal = str(exc)
             if (
                 self._arm_commands is None
-                or not starts_away_from_the_arm(str(exc))
-                or self._homing_failed_in == self._serving
+                or not starts_away_from_the_arm(refusal)
                 or self._abort.is_set()
             ):
                 raise
-            refusal = str(exc)
+            if self._homing_failure:
+                raise CommandRefusedError(
+                    f"{refusal}; not homing the arm again, the last homing failed "
+                    f"({self._homing_failure}): home it with gpn-hil home once it is checked"
+                ) from exc
         logger.warning("%s: homing the arm, then sending the throw again", refusal)
         homing = self._arm_commands.home(self.home_timeout_s)
         if not homing.confirmed:
-            self._homing_failed_in = self._serving
+            self._homing_failure = homing.message
             raise CommandRefusedError(f"{refusal}; homing the arm failed: {homing.message}")
         self._throw_id += 1
         throw_id = self._throw_id
         execution = self.arm.run(throw_id, sent.trajectory, sent.release_time, abort=self._abort)
+        self._homing_failure = ""
         return throw_id, execution, f"homed the arm first ({refusal})"
 
     def _judged(self, throw_id: int, execution: Any) -> ExecutionDetail:

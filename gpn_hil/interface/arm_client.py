@@ -21,6 +21,10 @@ from gpn_hil.interface.bus import declare_exact_subscriber, declare_publisher
 from gpn_hil.motion.trajectory import JointTrajectory
 
 HEARTBEAT_PERIOD = 0.05
+# How long after the trajectory's end a driver that still reports its status may take to send
+# the result: a real arm's drive home comes first, and one that ends short is followed by more
+# moves (`gpn_hil.drivers.ros_arm.HOME_MOVES`, each from where the arm settled).
+RESULT_ALLOWANCE_S = 30.0
 
 
 class DriverLostError(RuntimeError):
@@ -109,7 +113,7 @@ class ArmClient:
         if abort is not None and abort.is_set():
             raise CommandRefusedError("aborted before the throw was sent")
         self._throws.put(messages.encode(throw_command(throw_id, trajectory, release_time)))
-        deadline = time.monotonic() + trajectory.duration + 5.0
+        deadline = time.monotonic() + trajectory.duration + RESULT_ALLOWANCE_S
         while time.monotonic() < deadline:
             if abort is None or not abort.is_set():
                 self._heartbeat.put(messages.encode(messages.header(time.time())))

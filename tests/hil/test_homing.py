@@ -1,9 +1,10 @@
 """Homing an arm that a stopped throw left away from the start pose (issue #16).
 
 `ArmCommands.home` answers a home the driver refuses, or whose move ends short, as soon as the
-driver says so; the planner homes such an arm once per request and ends the attempt as the driver
-and the operator say. The arm is a backend that stands where a stopped throw left it, served by
-the real `DriverServer` on loopback zenoh; the planner is the real `PlannerDaemon`.
+driver says so; the planner homes such an arm, not again after a failed homing until a throw is
+accepted, and ends the attempt as the driver and the operator say. The arm is a backend that
+stands where a stopped throw left it, served by the real `DriverServer` on loopback zenoh; the
+planner is the real `PlannerDaemon`.
 """
 
 from __future__ import annotations
@@ -98,6 +99,7 @@ def test_a_home_that_ends_short_is_answered_with_its_reason(model) -> None:
 
 
 def test_a_home_that_arrives_is_confirmed(model) -> None:
+    """The path the refused and failed homes branch from still ends in a confirmation."""
     arm_driver = StoppedArm(model)
     with serving(arm_driver) as session, ArmCommands(session) as arm:
         outcome = arm.home(timeout_s=120)
@@ -131,20 +133,27 @@ class ServedPlanner:
 TARGET = (1.2, -1.0)
 
 
-def test_the_planner_homes_once_per_request_and_says_why_it_failed(model) -> None:
+def test_after_a_failed_homing_the_planner_homes_no_more_and_says_why(model) -> None:
     arm_driver = StoppedArm(model, home_failure="the arm's brakes did not release")
+    failed = (
+        "the home move ended short: driver idle (home: stopped the arm's brakes did not release)"
+    )
     with serving(arm_driver) as session, ServedPlanner(session):
-        result, attempts = Operator(session).throw(TARGET, 0.15, 2, seed=0)
-    assert result.status == RequestStatus.MISS, result
-    assert [a.outcome for a in attempts] == [AttemptOutcome.REFUSED] * 2, attempts
-    first, second = (a.reason for a in attempts)
-    assert "the first point is" in first and "right_w0's present position" in first, first
-    assert first.endswith(
-        "; homing the arm failed: the home move ended short: driver idle (home: stopped the "
-        "arm's brakes did not release)"
-    ), first
-    # One homing per request: the second attempt is refused as the driver refuses it.
-    assert "homing" not in second and "right_w0's present position" in second, second
+        operator = Operator(session)
+        first_result, first_attempts = operator.throw(TARGET, 0.15, 2, seed=0)
+        later_result, later_attempts = operator.throw(TARGET, 0.15, 1, seed=1)
+    assert first_result.status == later_result.status == RequestStatus.MISS
+    attempts = first_attempts + later_attempts
+    assert [a.outcome for a in attempts] == [AttemptOutcome.REFUSED] * 3, attempts
+    reasons = [a.reason for a in attempts]
+    assert all("right_w0's present position" in reason for reason in reasons), reasons
+    assert reasons[0].endswith(f"; homing the arm failed: {failed}"), reasons[0]
+    # Not again, in this request or the next: the arm did not follow the last homing.
+    for reason in reasons[1:]:
+        assert reason.endswith(
+            f"; not homing the arm again, the last homing failed ({failed}): home it with "
+            "gpn-hil home once it is checked"
+        ), reason
     assert arm_driver.homes == 1
     assert arm_driver.throws == 0
 
@@ -161,11 +170,13 @@ def test_a_cancel_while_the_arm_is_homed_sends_no_throw(model) -> None:
             )
         )
         thrower.start()
-        assert arm_driver.homing.wait(120)
-        assert wait_for(lambda: sent, 60)
-        operator.cancel(sent[0].request_id)
-        assert wait_for(lambda: planner.is_cancelled(sent[0].request_id), 60)
-        arm_driver.release_home.set()
+        try:
+            assert arm_driver.homing.wait(120)
+            assert wait_for(lambda: sent, 60)
+            operator.cancel(sent[0].request_id)
+            assert wait_for(lambda: planner.is_cancelled(sent[0].request_id), 60)
+        finally:
+            arm_driver.release_home.set()  # the driver's thread is never left waiting
         thrower.join(120)
     assert answers, "the request got no answer"
     result, attempts = answers[0]
