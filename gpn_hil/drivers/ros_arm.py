@@ -158,53 +158,60 @@ class RosArmDriver(ArmDriver):
         report = self._run(trajectory, release_time, monitor)
         if report.outcome != ExecutionOutcome.COMPLETED:
             return report
-        home = self.home(monitor)
-        if home.outcome != ExecutionOutcome.COMPLETED:
-            # The throw itself completed and its ball flew: a home that stops short does not
-            # unmake that. The arm stands away from the start pose, so the next throw is
-            # refused until it is homed (the planner does that, `home_when_away`).
+        home, interrupted = self._home(monitor)
+        if home.outcome == ExecutionOutcome.COMPLETED:
+            return report
+        if interrupted:  # the e-stop, the watchdog or a fault stopped the drive home
             return ExecutionReport(
-                report.outcome,
-                f"then driving home: {home.outcome} {home.reason}",
-                report.release_time,
+                home.outcome, f"driving home: {home.reason}", report.release_time
             )
-        return report
+        # The throw completed and its ball flew; that the arm then fell short of the start
+        # pose does not unmake it. The next throw is refused until the arm is homed (the
+        # planner does that, `home_when_away`).
+        return ExecutionReport(
+            report.outcome, f"then driving home: {home.reason}", report.release_time
+        )
 
     def home(self, monitor: Monitor) -> ExecutionReport:
         """Drive to the start pose from where the arm is, then close the gripper. Completed
         only where the measured pose ends within `AT_START_RAD` of it: a move that ends short
         is followed by another from the measured pose, up to `HOME_MOVES`, and then the home is
         reported stopped with how far off the arm is."""
+        return self._home(monitor)[0]
+
+    def _home(self, monitor: Monitor) -> tuple[ExecutionReport, bool]:
+        """`home`'s report, and whether the monitor, `stop` or a fault stopped it (rather than
+        the arm falling short or no move being found)."""
         self._stop.clear()
         for _ in range(HOME_MOVES):
             stopped = self._settle(monitor)
             if stopped is not None:
-                return stopped
+                return stopped, True
             _, q, _ = self.feed.latest()
             if np.abs(q - self.model.start_pose).max() <= AT_START_RAD / 2:
                 break
             try:
                 move = move_to(self.model, q, self.model.start_pose, self.period, self.return_speed)
             except RetimingRefusedError as exc:
-                return ExecutionReport(ExecutionOutcome.STOPPED, f"no move home: {exc}")
+                return ExecutionReport(ExecutionOutcome.STOPPED, f"no move home: {exc}"), False
             report = self._run(move, None, monitor)
             if report.outcome != ExecutionOutcome.COMPLETED:
-                return report
+                return report, True  # `_run` ends early only on a fault, the monitor or stop
         else:
             stopped = self._settle(monitor)
             if stopped is not None:
-                return stopped
+                return stopped, True
             _, q, _ = self.feed.latest()
             away = np.abs(q - self.model.start_pose)
             if away.max() > AT_START_RAD:
                 joint = self.feed.arm_joints[int(away.argmax())]
-                return ExecutionReport(
-                    ExecutionOutcome.STOPPED,
+                short = (
                     f"the arm did not follow the move home: after {HOME_MOVES} moves {joint} is "
-                    f"{away.max():.3f} rad from the start pose",
+                    f"{away.max():.3f} rad from the start pose"
                 )
+                return ExecutionReport(ExecutionOutcome.STOPPED, short), False
         self._gripper(False)
-        return ExecutionReport(ExecutionOutcome.COMPLETED)
+        return ExecutionReport(ExecutionOutcome.COMPLETED), False
 
     def _settle(self, monitor: Monitor) -> ExecutionReport | None:
         """Wait, at the loop's rate, until every joint is slower than `SETTLED_RAD_S` or for

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,29 +49,78 @@ class ArmCommandOutcome:
     Attributes:
         confirmed: the driver's status (and, for home, its joint states) confirmed the command.
         message: one line for the operator: the confirmation, or what the driver reports.
+        ended_short: a home the driver ran to its end, idle, without the arm arriving (its
+            backend said so: an arm that does not follow its moves), as against one refused,
+            stopped by the e-stop or a fault, or not answered.
     """
 
     confirmed: bool
     message: str
+    ended_short: bool = False
 
 
 @dataclass
-class _HomeProgress:
+class HomeProgress:
     """What the driver's statuses have said about one home command (`ArmCommands.home`), read
-    from every status as it arrives so that none is missed between two polls. Statuses are
-    ordered by their stamps (the driver's clock): its 10 Hz status thread may send one built
-    before the home began after one built once it had."""
+    from every status as it arrives (`follow`), so that none is missed between two polls.
 
-    rejected_before: int  # the driver's refusal count when the home was put
-    refusal: str = ""  # the driver's reason, if it refused the home
-    moving_since: float | None = None  # stamp of the first "driving to the start pose", s
-    ended: str = ""  # "<state> (<reason>)" of the first end of the move stamped after that
+    Statuses are ordered by their stamps (the driver's clock): its 10 Hz status thread may send
+    one built before the home began after one built once it had, and one built after the move
+    ended may arrive before the one saying it began. The driver's statuses do not say whose
+    home it runs, so another client's home that runs meanwhile is followed as this one.
+
+    Attributes:
+        rejected_before: the driver's refusal count when the home was put.
+        refusal: the driver's reason, if it refused the home.
+        moving_since: stamp (s) of the first "driving to the start pose" status, or None.
+        ended: "<state> (<reason>)" of the move's end stamped from then on ("" before).
+    """
+
+    rejected_before: int
+    refusal: str = ""
+    moving_since: float | None = None
+    ended: str = ""
+    # The latest end-like status (stamp, text), kept for a "driving" one that arrives after it.
+    _last_end: tuple[float, str] | None = field(default=None, init=False, repr=False)
+
+    def follow(self, status) -> None:
+        """Take in one gpn_hil_msgs/msg/DriverStatus."""
+        stamp = messages.seconds(status.header.stamp)
+        if status.rejected > self.rejected_before and status.reason.startswith(HOME_REFUSED):
+            self.refusal = self.refusal or status.reason
+        elif status.state == DriverState.EXECUTING and status.reason == HOMING_REASON:
+            if self.moving_since is None or stamp < self.moving_since:
+                self.moving_since = stamp
+        # The move's own end, or what stops it; not a refusal of some other message, which
+        # changes the reason of an executing driver.
+        elif (status.state == DriverState.IDLE and status.reason.startswith(HOME_ENDED)) or (
+            status.state in (DriverState.ESTOP, DriverState.FAULT)
+        ):
+            self._last_end = (stamp, f"{status.state} ({status.reason})")
+        end = self._last_end
+        if (
+            not self.ended
+            and end is not None
+            and self.moving_since is not None
+            and end[0] >= self.moving_since
+        ):
+            self.ended = end[1]
+
+    @property
+    def ended_short(self) -> bool:
+        """The driver ran the home to its end, idle, and it did not arrive (its backend said
+        so): not a refusal, an e-stop or a fault."""
+        return self.ended.startswith(f"{DriverState.IDLE} ({HOME_ENDED}") and not self.completed
+
+    @property
+    def completed(self) -> bool:
+        return self.ended.startswith(f"{DriverState.IDLE} ({HOME_ENDED}completed")
 
     def failure(self) -> str:
         """Why the home has not brought the arm back, as the driver said ("": nothing yet)."""
         if self.refusal:
             return self.refusal  # "home refused: the driver is ..."
-        if self.ended and not self.ended.startswith(f"{DriverState.IDLE} ({HOME_ENDED}completed"):
+        if self.ended and not self.completed:
             return f"the home move ended short: driver {self.ended}"
         return ""
 
@@ -88,7 +137,7 @@ class ArmCommands:
         self._lock = threading.Lock()
         self._status = None  # the latest DriverStatus
         self._joints: np.ndarray | None = None  # the latest joint positions, rad (7,)
-        self._home_progress: _HomeProgress | None = None  # while `home` waits
+        self._home_progress: HomeProgress | None = None  # while `home` waits
         self._homing = threading.Lock()  # one home at a time through this object
         self._start = BaxterModel().start_pose
         self._estop = declare_publisher(session, messages.ESTOP_KEY)
@@ -106,28 +155,7 @@ class ArmCommands:
         with self._lock:
             self._status = status
             if self._home_progress is not None:
-                self._follow_home(self._home_progress, status)
-
-    @staticmethod
-    def _follow_home(progress: _HomeProgress, status) -> None:
-        stamp = messages.seconds(status.header.stamp)
-        if status.rejected > progress.rejected_before and status.reason.startswith(HOME_REFUSED):
-            progress.refusal = progress.refusal or status.reason
-        elif status.state == DriverState.EXECUTING and status.reason == HOMING_REASON:
-            if progress.moving_since is None or stamp < progress.moving_since:
-                progress.moving_since = stamp
-        elif (
-            progress.moving_since is not None
-            and stamp >= progress.moving_since
-            and not progress.ended
-            # The move's own end, or what stops it; not a refusal of some other message,
-            # which changes the reason of an executing driver.
-            and (
-                (status.state == DriverState.IDLE and status.reason.startswith(HOME_ENDED))
-                or status.state in (DriverState.ESTOP, DriverState.FAULT)
-            )
-        ):
-            progress.ended = f"{status.state} ({status.reason})"
+                self._home_progress.follow(status)
 
     def _on_joints(self, sample) -> None:
         positions = right_arm_positions(sample.payload.to_bytes())
@@ -178,21 +206,24 @@ class ArmCommands:
         """Put an Empty on robot/right_arm/home and wait until the driver is idle with the arm
         within `HOME_TOLERANCE_RAD` of the start pose; `timeout_s` bounds the whole call. A home
         the driver refuses (it is not idle) or whose move ends short (an e-stop, the backend's
-        own stop) is answered as soon as the driver says so, with its reason.
-
-        The driver's statuses do not say whose home it runs: a home another client asked for
-        while this one waits is followed as if it were this one's (it drives the same arm to
-        the same pose; this one's own home then follows it, from the start pose)."""
-        with self._homing:
+        own stop) is answered as soon as the driver says so, with its reason (`HomeProgress`
+        says how, and what the statuses cannot tell). One home at a time through this object:
+        a second call waits for the first, within its own `timeout_s`."""
+        started = time.monotonic()
+        if not self._homing.acquire(timeout=timeout_s):
+            return ArmCommandOutcome(False, "another home through this client is still running")
+        try:
             with self._lock:
                 self._joints = None  # only positions heard during this call count
             joints = self.session.declare_subscriber(messages.JOINT_STATES_KEY, self._on_joints)
             try:
-                return self._home_with_joint_states(timeout_s)
+                return self._home_with_joint_states(timeout_s - (time.monotonic() - started))
             finally:
                 joints.undeclare()
                 with self._lock:
                     self._home_progress = None
+        finally:
+            self._homing.release()
 
     def _home_with_joint_states(self, timeout_s: float) -> ArmCommandOutcome:
         def heard() -> bool:
@@ -210,7 +241,7 @@ class ArmCommands:
             return ArmCommandOutcome(False, self._unheard(self._home))
         with self._lock:
             assert self._status is not None  # heard() held
-            progress = _HomeProgress(int(self._status.rejected))
+            progress = HomeProgress(int(self._status.rejected))
             self._home_progress = progress
         self._home.put(messages.encode(messages.message_type("std_msgs/msg/Empty")()))
 
@@ -226,8 +257,10 @@ class ArmCommands:
                 return progress.failure()
 
         wait_for(lambda: bool(failure()) or at_start(), left())
-        if failure():
-            return ArmCommandOutcome(False, failure())
+        with self._lock:
+            failed, ended_short = progress.failure(), progress.ended_short
+        if failed:
+            return ArmCommandOutcome(False, failed, ended_short)
         if at_start():
             return ArmCommandOutcome(True, "the arm is at the start pose")
         return ArmCommandOutcome(False, f"not at the start pose: driver {self._describe()}")

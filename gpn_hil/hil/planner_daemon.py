@@ -124,11 +124,13 @@ class PlannerDaemon:
             start pose (a throw stopped by the watchdog or an e-stop leaves a real arm where it
             stopped; a drive home may end short), home the arm (`ArmCommands.home`, the
             driver's own jerk-limited move, which only an idle driver makes) and send the throw
-            once more; the attempt's reason says so. After a homing fails, the planner homes
-            the arm no more (an arm that does not follow its moves is not moved again and
-            again) until a throw is accepted, i.e. until the operator has brought it back
-            (`gpn-hil home`): the attempts are refused as the driver refuses them, with the
-            failed homing's message. False: the attempt is refused, and every later one too
+            once more; the attempt's reason says so. After a homing the driver ran to its end
+            without the arm arriving (`ArmCommandOutcome.ended_short`), the planner homes the
+            arm no more (an arm that does not follow its moves is not moved again and again)
+            until a throw is accepted, i.e. until the operator has brought it back (`gpn-hil
+            home`): the attempts are refused as the driver refuses them, with that homing's
+            message. A homing refused, stopped by the e-stop or unanswered is tried again by
+            the next attempt that needs it. False: the attempt is refused, and every later one too
             until the operator homes the arm.
         home_timeout_s: how long that homing may take.
     """
@@ -294,7 +296,8 @@ class PlannerDaemon:
         logger.warning("%s: homing the arm, then sending the throw again", refusal)
         homing = self._arm_commands.home(self.home_timeout_s)
         if not homing.confirmed:
-            self._homing_failure = homing.message
+            if homing.ended_short:  # the arm did not follow: do not move it again unchecked
+                self._homing_failure = homing.message
             raise CommandRefusedError(f"{refusal}; homing the arm failed: {homing.message}")
         self._throw_id += 1
         throw_id = self._throw_id

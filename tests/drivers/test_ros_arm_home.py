@@ -94,8 +94,16 @@ def test_a_throw_whose_drive_home_stops_short_is_still_completed(model) -> None:
     throw = move_to(model, arm.q, arm.q + 0.01, arm.period)
     report = arm.execute(1, throw, 0.5 * throw.duration, keep_going)
     assert report.outcome == ExecutionOutcome.COMPLETED
-    assert report.reason.startswith("then driving home: stopped the arm did not follow"), report
+    assert report.reason.startswith("then driving home: the arm did not follow"), report
     assert arm.moves == 1 + HOME_MOVES
+
+
+def test_a_home_the_monitor_stops_moves_nothing_and_says_stopped(model) -> None:
+    """The e-stop (the driver's monitor) is asked before every move: none is started."""
+    arm = LaggingArm(model, follows_from=1)
+    report = arm.home(lambda t, q, qd: False)
+    assert (report.outcome, report.reason) == (ExecutionOutcome.STOPPED, "stopped")
+    assert arm.moves == 0
 
 
 def test_velocity_commands_stay_within_the_limits_however_far_the_arm_lags(model) -> None:

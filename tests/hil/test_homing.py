@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from gpn_hil import shipped
-from gpn_hil.hil.arm_commands import ArmCommands
+from gpn_hil.hil.arm_commands import ArmCommands, HomeProgress
 from gpn_hil.hil.operator import Operator
 from gpn_hil.hil.planner_daemon import PlannerDaemon, load_live_sampler
 from gpn_hil.hil.stack import wait_for
+from gpn_hil.interface import messages
 from gpn_hil.interface.arm import ArmDriver, ExecutionOutcome, ExecutionReport, Monitor
 from gpn_hil.interface.requests import AttemptOutcome, RequestStatus, ThrowRequest
 from gpn_hil.motion.trajectory import JointTrajectory
@@ -105,6 +106,58 @@ def test_a_home_that_arrives_is_confirmed(model) -> None:
         outcome = arm.home(timeout_s=120)
     assert outcome.confirmed and outcome.message == "the arm is at the start pose", outcome
     assert arm_driver.homes == 1
+
+
+def _status(stamp: float, state: str, reason: str, rejected: int = 0):
+    return messages.message_type("gpn_hil_msgs/msg/DriverStatus")(
+        header=messages.header(stamp, "base"),
+        backend="test",
+        state=state,
+        reason=reason,
+        throw_id=0,
+        rejected=rejected,
+    )
+
+
+def test_home_progress_orders_the_statuses_by_their_stamps() -> None:
+    """A status built before the home began that arrives after one built once it had, and the
+    end arriving before the start, are read in stamp order."""
+    progress = HomeProgress(rejected_before=0)
+    progress.follow(_status(10.2, "idle", "home: completed"))  # arrives first
+    assert not progress.ended
+    progress.follow(_status(10.0, "executing", "driving to the start pose"))
+    progress.follow(_status(9.9, "idle", "home: stopped an earlier home"))  # stale
+    assert progress.ended == "idle (home: completed)" and progress.completed
+    assert progress.failure() == "" and not progress.ended_short
+
+
+def test_home_progress_tells_the_ends_of_a_home_apart() -> None:
+    moving = _status(1.0, "executing", "driving to the start pose")
+    cases = {
+        # A refusal of another message changes an executing driver's reason: not an end.
+        ("executing", "bad heartbeat: not a std_msgs/msg/Header"): ("", False),
+        ("idle", "home: stopped the arm did not follow"): (
+            "the home move ended short: driver idle (home: stopped the arm did not follow)",
+            True,
+        ),
+        ("estop", "e-stop engaged"): (
+            "the home move ended short: driver estop (e-stop engaged)",
+            False,
+        ),
+        ("fault", "robot fault: no joint states"): (
+            "the home move ended short: driver fault (robot fault: no joint states)",
+            False,
+        ),
+    }
+    for (state, reason), (failure, ended_short) in cases.items():
+        progress = HomeProgress(rejected_before=0)
+        progress.follow(moving)
+        progress.follow(_status(1.1, state, reason))
+        assert (progress.failure(), progress.ended_short) == (failure, ended_short), reason
+    refused = HomeProgress(rejected_before=3)
+    refused.follow(_status(1.0, "estop", "home refused: the driver is estop (e-stop)", 4))
+    assert refused.failure() == "home refused: the driver is estop (e-stop)"
+    assert not refused.ended_short
 
 
 class ServedPlanner:
