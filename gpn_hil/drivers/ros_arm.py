@@ -183,13 +183,23 @@ class RosArmDriver(ArmDriver):
         """`home`'s report, and whether the monitor, `stop` or a fault stopped it (rather than
         the arm falling short or no move being found)."""
         self._stop.clear()
-        for _ in range(HOME_MOVES):
+        for moves in range(HOME_MOVES + 1):
             stopped = self._settle(monitor)
             if stopped is not None:
                 return stopped, True
             _, q, _ = self.feed.latest()
-            if np.abs(q - self.model.start_pose).max() <= AT_START_RAD / 2:
+            away = np.abs(q - self.model.start_pose)
+            if away.max() <= AT_START_RAD / 2:
                 break
+            if moves == HOME_MOVES:  # the last move ended short too
+                if away.max() <= AT_START_RAD:
+                    break
+                joint = self.feed.arm_joints[int(away.argmax())]
+                short = (
+                    f"the arm did not follow the move home: after {HOME_MOVES} moves {joint} is "
+                    f"{away.max():.3f} rad from the start pose"
+                )
+                return ExecutionReport(ExecutionOutcome.STOPPED, short), False
             try:
                 move = move_to(self.model, q, self.model.start_pose, self.period, self.return_speed)
             except RetimingRefusedError as exc:
@@ -197,19 +207,6 @@ class RosArmDriver(ArmDriver):
             report = self._run(move, None, monitor)
             if report.outcome != ExecutionOutcome.COMPLETED:
                 return report, True  # `_run` ends early only on a fault, the monitor or stop
-        else:
-            stopped = self._settle(monitor)
-            if stopped is not None:
-                return stopped, True
-            _, q, _ = self.feed.latest()
-            away = np.abs(q - self.model.start_pose)
-            if away.max() > AT_START_RAD:
-                joint = self.feed.arm_joints[int(away.argmax())]
-                short = (
-                    f"the arm did not follow the move home: after {HOME_MOVES} moves {joint} is "
-                    f"{away.max():.3f} rad from the start pose"
-                )
-                return ExecutionReport(ExecutionOutcome.STOPPED, short), False
         self._gripper(False)
         return ExecutionReport(ExecutionOutcome.COMPLETED), False
 

@@ -252,11 +252,12 @@ class ArmCommands:
             away = float(np.abs(joints - self._start).max())
             return away < HOME_TOLERANCE_RAD and status.state == DriverState.IDLE
 
-        def failure() -> str:
+        def answered() -> bool:
             with self._lock:
-                return progress.failure()
+                failed = progress.failure()
+            return bool(failed) or at_start()
 
-        wait_for(lambda: bool(failure()) or at_start(), left())
+        wait_for(answered, left())
         with self._lock:
             failed, ended_short = progress.failure(), progress.ended_short
         if failed:
