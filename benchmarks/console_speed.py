@@ -11,11 +11,13 @@
    joint states the console kept up with per second (drawn, or skipped as the arm had not
    moved), and of those the poses drawn;
 3. request → first trajectory (the planner's latency, as in hil_latency.py), fast emulator,
-   with no console, with the console and no browser on its page, with the console serving a
-   headless browser on this same machine (whose software WebGL takes CPU from the stack, as a
-   real operator's GPU-drawn browser on another machine does not), and with that browser at
-   the lowest CPU priority (nice 19: the stack's processes first, as if the browser were
-   elsewhere); the four alternate in blocks so each sees the same machine.
+   with no console; with the console and no page open; with a page open on another machine,
+   as the console sees one (`remote_page`: a websocket that takes every message and draws
+   nothing here), the console at its default nice 10 and at nice 0; with the console serving
+   a headless browser on this same machine (whose software WebGL takes CPU from the stack, as
+   a real operator's GPU-drawn browser on another machine does not), and with that browser at
+   the lowest CPU priority (nice 19); the kinds alternate in blocks so each sees the same
+   machine.
 
     python benchmarks/console_speed.py [--requests 30] [--blocks 2] [--loads 5]
     python benchmarks/console_speed.py --latency-only --kinds none console   # two kinds only
@@ -28,29 +30,49 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import viser
+import websockets.sync.client
 from hil_latency import request_latencies, targets  # this folder's: the same measurement
 from viser.extras import ViserUrdf
+from websockets.typing import Subprotocol
 
 from gpn_hil.console import headless
 from gpn_hil.console.app import Console
 from gpn_hil.hil.operator import Operator
-from gpn_hil.hil.stack import free_port, local_stack, wait_for
+from gpn_hil.hil.stack import free_port, local_stack, running, wait_for
 from gpn_hil.interface.bus import open_session
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 
-# --kinds names: the stacks whose request latencies are compared.
+# --kinds names: the stacks whose request latencies are compared, and the console's arguments
+# (None: no console). Each console runs at its default nice (10) but "remote-page-nice0".
 KINDS = {
-    "none": "no console",
-    "console": "console, no browser",
-    "browser": "console + browser",
-    "nice-browser": "console + nice browser",
+    "none": ("no console", None),
+    "console": ("console, no page open", ()),
+    "remote-page": ("console + a remote page (its socket only)", ()),
+    "remote-page-nice0": ("the same, console at nice 0", ("--nice", "0")),
+    "browser": ("console + browser", ()),
+    "nice-browser": ("console + nice browser", ()),
 }
+
+
+def ratio_interval(
+    values: list[float], baseline: list[float], q: float, resamples: int = 2000
+) -> tuple[float, float]:
+    """The 5th and 95th percentiles of the q-th percentile ratio of `values` to `baseline` over
+    bootstrap resamples of each (seeded): how far the noise of these requests alone moves the
+    ratio. An interval that holds 1 is "unchanged within noise"."""
+    rng = np.random.default_rng(0)
+    ours, theirs = np.asarray(values), np.asarray(baseline)
+    drawn = np.percentile(rng.choice(ours, (resamples, len(ours))), q, axis=1)
+    base = np.percentile(rng.choice(theirs, (resamples, len(theirs))), q, axis=1)
+    low, high = np.percentile(drawn / base, [5, 95])
+    return float(low), float(high)
 
 
 def first_robot_frame(url: str) -> tuple[float, int]:
@@ -97,6 +119,32 @@ def pose_cost(poses: int = 200) -> tuple[float, float]:
         return 1e3 * seconds[0], 1e3 * seconds[1]
     finally:
         server.stop()
+
+
+@contextlib.contextmanager
+def remote_page(port: int):
+    """A page open on another machine, as the console sees it: a websocket speaking viser's
+    subprotocol that takes every message the console sends (the scene, then each pose and
+    frame) and draws nothing here, so the stack's cores are shared with the console alone."""
+    socket = websockets.sync.client.connect(
+        f"ws://127.0.0.1:{port}",
+        subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
+        max_size=None,
+    )
+    received = [0]
+
+    def read() -> None:
+        with contextlib.suppress(websockets.exceptions.ConnectionClosed):
+            for message in socket:
+                received[0] += len(message)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        yield received
+    finally:
+        socket.close()
+        reader.join(timeout=10)
 
 
 def lowest_priority(driver) -> None:
@@ -152,7 +200,7 @@ def main() -> None:
         nargs="+",
         choices=list(KINDS),
         default=list(KINDS),
-        help="the stacks whose latencies alternate (all four; the first is the baseline)",
+        help="the stacks whose latencies alternate (all six; the first is the baseline)",
     )
     parser.add_argument(
         "--latency-only",
@@ -163,24 +211,32 @@ def main() -> None:
     args = parser.parse_args()
 
     # The latencies first, before this process has hosted a console or a browser of its own.
-    kinds = [KINDS[name] for name in args.kinds]
+    kinds = [KINDS[name][0] for name in args.kinds]
     latencies: dict[str, list[float]] = {kind: [] for kind in kinds}
+    received: dict[str, int] = {}
     for block in range(args.blocks):
-        for kind in kinds:
-            console_port = free_port() if kind != KINDS["none"] else None
-            with local_stack(fast=True, console_port=console_port) as endpoint:
-                with_browser = kind in (KINDS["browser"], KINDS["nice-browser"])
-                driver = headless.open_browser() if with_browser else None
-                try:
-                    if driver is not None:
-                        if kind == KINDS["nice-browser"]:
-                            lowest_priority(driver)
-                        driver.get(f"http://127.0.0.1:{console_port}")
-                    picks = targets(args.requests, 10 * block)
-                    latencies[kind] += list(request_latencies(endpoint, picks))
-                finally:
-                    if driver is not None:
-                        driver.quit()
+        for name in args.kinds:
+            kind, console_args = KINDS[name]
+            with contextlib.ExitStack() as stack:
+                endpoint = stack.enter_context(local_stack(fast=True))
+                port = free_port()
+                if console_args is not None:
+                    console = ["--connect", endpoint, "--port", str(port), *console_args]
+                    stack.enter_context(running("gpn_hil.console", *console))
+                if name.startswith("remote-page"):
+                    page = stack.enter_context(remote_page(port))
+                elif name.endswith("browser"):
+                    driver = headless.open_browser()
+                    stack.callback(driver.quit)
+                    if name == "nice-browser":
+                        lowest_priority(driver)
+                    driver.get(f"http://127.0.0.1:{port}")
+                picks = targets(args.requests, 10 * block)
+                latencies[kind] += list(request_latencies(endpoint, picks))
+                if name.startswith("remote-page"):
+                    received[kind] = received.get(kind, 0) + page[0]
+    for kind, count in received.items():
+        print(f"{kind}: the page received {count / 1e6:.1f} MB in all")
     for kind, values in latencies.items():
         ms = 1e3 * np.asarray(values)
         print(
@@ -191,7 +247,11 @@ def main() -> None:
         base = np.percentile(latencies[kinds[0]], q)
         for kind in kinds[1:]:
             ratio = np.percentile(latencies[kind], q) / base
-            print(f"p{q} ratio, {kind} / {kinds[0]}: {ratio:.2f}")
+            low, high = ratio_interval(latencies[kind], latencies[kinds[0]], q)
+            print(
+                f"p{q} ratio, {kind} / {kinds[0]}: {ratio:.2f} (90 % bootstrap interval "
+                f"{low:.2f}–{high:.2f})"
+            )
     if args.latency_only:
         return
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from gpn_hil.interface.bus import (
     EXIT_NO_STACK,
@@ -12,6 +14,23 @@ from gpn_hil.interface.bus import (
     open_client_session,
 )
 from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
+
+# Measured in benchmarks/console_speed.py (docs/stack.md): with a page open, the console at
+# nice 0 beside the planner and the driver on two cores slows their requests.
+DEFAULT_NICE = 10
+MAX_NICE = 19
+
+
+def lower_priority(increment: int) -> None:
+    """Add `increment` to the nice value of every thread of this process (at most 19).
+
+    Linux keeps a nice value per thread, and `os.nice` changes only the caller's; the threads
+    started later (zenoh's, viser's) inherit their creator's value, so all of them run lower.
+    """
+    for task in Path("/proc/self/task").iterdir():
+        thread = int(task.name)
+        current = os.getpriority(os.PRIO_PROCESS, thread)
+        os.setpriority(os.PRIO_PROCESS, thread, min(MAX_NICE, current + increment))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,6 +56,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--view-rate", type=float, default=50.0, help="joint-state views drawn per second (50)"
     )
+    parser.add_argument(
+        "--nice",
+        type=int,
+        default=DEFAULT_NICE,
+        help=f"how much lower than the shell's the console's CPU priority is, as nice(1) "
+        f"counts: 0 to {MAX_NICE} ({DEFAULT_NICE}). The console is a viewer: on a machine it "
+        "shares with the planner and the arm driver, they come first",
+    )
     add_endpoint_arguments(parser, client=True)
     # SUPPRESS: as `gpn-hil console` this parser is a parent, and a default here would undo
     # the global `gpn-hil -v`.
@@ -57,6 +84,10 @@ def serve(args: argparse.Namespace) -> int:
     if not 1 <= args.port <= 65535:
         print(f"error: --port must be 1…65535, got {args.port}", file=sys.stderr)
         return 2
+    if not 0 <= args.nice <= MAX_NICE:
+        print(f"error: --nice must be 0…{MAX_NICE}, got {args.nice}", file=sys.stderr)
+        return 2
+    lower_priority(args.nice)
     stop = stop_on_signals()
     from gpn_hil.console.app import Console
 

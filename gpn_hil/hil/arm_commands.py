@@ -21,19 +21,13 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from gpn_hil.hil.stack import wait_for, wait_until_matched
 from gpn_hil.interface import messages
-from gpn_hil.interface.arm import (
-    HOME_ENDED,
-    HOME_REFUSED,
-    HOMING_REASON,
-    DriverState,
-    right_arm_positions,
-)
+from gpn_hil.interface.arm import DriverState, HomeProgress, right_arm_positions
 from gpn_hil.interface.bus import declare_publisher
 from gpn_hil.robot.baxter import BaxterModel
 
@@ -57,72 +51,6 @@ class ArmCommandOutcome:
     confirmed: bool
     message: str
     ended_short: bool = False
-
-
-@dataclass
-class HomeProgress:
-    """What the driver's statuses have said about one home command (`ArmCommands.home`), read
-    from every status as it arrives (`follow`), so that none is missed between two polls.
-
-    Statuses are ordered by their stamps (the driver's clock): its 10 Hz status thread may send
-    one built before the home began after one built once it had, and one built after the move
-    ended may arrive before the one saying it began. The driver's statuses do not say whose
-    home it runs, so another client's home that runs meanwhile is followed as this one.
-
-    Attributes:
-        rejected_before: the driver's refusal count when the home was put.
-        refusal: the driver's reason, if it refused the home.
-        moving_since: stamp (s) of the first "driving to the start pose" status, or None.
-        ended: "<state> (<reason>)" of the move's end stamped from then on ("" before).
-    """
-
-    rejected_before: int
-    refusal: str = ""
-    moving_since: float | None = None
-    ended: str = ""
-    # The latest end-like status (stamp, text), kept for a "driving" one that arrives after it.
-    _last_end: tuple[float, str] | None = field(default=None, init=False, repr=False)
-
-    def follow(self, status) -> None:
-        """Take in one gpn_hil_msgs/msg/DriverStatus."""
-        stamp = messages.seconds(status.header.stamp)
-        if status.rejected > self.rejected_before and status.reason.startswith(HOME_REFUSED):
-            self.refusal = self.refusal or status.reason
-        elif status.state == DriverState.EXECUTING and status.reason == HOMING_REASON:
-            if self.moving_since is None or stamp < self.moving_since:
-                self.moving_since = stamp
-        # The move's own end, or what stops it; not a refusal of some other message, which
-        # changes the reason of an executing driver.
-        elif (status.state == DriverState.IDLE and status.reason.startswith(HOME_ENDED)) or (
-            status.state in (DriverState.ESTOP, DriverState.FAULT)
-        ):
-            self._last_end = (stamp, f"{status.state} ({status.reason})")
-        end = self._last_end
-        if (
-            not self.ended
-            and end is not None
-            and self.moving_since is not None
-            and end[0] >= self.moving_since
-        ):
-            self.ended = end[1]
-
-    @property
-    def ended_short(self) -> bool:
-        """The driver ran the home to its end, idle, and it did not arrive (its backend said
-        so): not a refusal, an e-stop or a fault."""
-        return self.ended.startswith(f"{DriverState.IDLE} ({HOME_ENDED}") and not self.completed
-
-    @property
-    def completed(self) -> bool:
-        return self.ended.startswith(f"{DriverState.IDLE} ({HOME_ENDED}completed")
-
-    def failure(self) -> str:
-        """Why the home has not brought the arm back, as the driver said ("": nothing yet)."""
-        if self.refusal:
-            return self.refusal  # "home refused: the driver is ..."
-        if self.ended and not self.completed:
-            return f"the home move ended short: driver {self.ended}"
-        return ""
 
 
 class ArmCommands:

@@ -48,8 +48,11 @@ import zenoh
 
 from gpn_hil.interface import messages
 from gpn_hil.interface.arm import (
+    HOME_ENDED,
+    HOMING_REASON,
     DriverState,
     ExecutionOutcome,
+    HomeProgress,
     starts_away_from_the_arm,
     throw_command,
 )
@@ -389,6 +392,7 @@ class DriverUnderTest:
         self._states: deque = deque(maxlen=STATE_HISTORY)
         self._states_received = 0
         self._status = None
+        self._home: HomeProgress | None = None  # the latest home's, fed every status
         self._results: list = []
         # Ids unlikely to repeat those of an earlier run against the same driver.
         self._throw_ids = itertools.count(int(time.time()) % 100_000 * 100 + 1)
@@ -440,6 +444,9 @@ class DriverUnderTest:
         msg = self._decode(sample, messages.DRIVER_STATUS_KEY, "gpn_hil_msgs/msg/DriverStatus")
         if msg is not None:
             self._status = msg
+            home = self._home
+            if home is not None:
+                home.follow(msg)
             if msg.state == DriverState.FAULT:
                 self.faults_seen += 1
                 self.last_fault = msg.reason
@@ -531,10 +538,13 @@ class DriverUnderTest:
         """One planner heartbeat (what keeps the watchdog from stopping a throw)."""
         self._heartbeats.put(messages.encode(messages.header(time.time())))
 
-    def home(self) -> None:
-        """Ask the driver to drive the arm to the start pose."""
+    def home(self) -> HomeProgress:
+        """Ask the driver to drive the arm to the start pose; what its statuses say of the home
+        from now on is read into the returned `HomeProgress`."""
+        self._home = HomeProgress(self.rejected)
         empty = messages.message_type("std_msgs/msg/Empty")()
         self.session.put(messages.HOME_KEY, messages.encode(empty), congestion_control=BLOCK)
+        return self._home
 
     def estop(self, engaged: bool) -> None:
         """Engage the e-stop (True: true on robot/estop) or release it (False: an Empty on
@@ -1104,13 +1114,15 @@ def check_watchdog(driver: DriverUnderTest) -> str:
 
 
 def check_home(driver: DriverUnderTest) -> str:
-    """robot/right_arm/home brings the stopped arm back to the start pose, and the driver idle."""
+    """robot/right_arm/home brings the stopped arm back to the start pose, and the driver idle;
+    its statuses word the home as the contract does (`arm.HomeProgress` reads them)."""
     away = driver.away_from_start()
     before = driver.rejected
-    driver.home()
+    progress = driver.home()
     wait_until(
         lambda: (
-            (driver.away_from_start() < AT_START_RAD and driver.state == DriverState.IDLE)
+            (driver.away_from_start() < AT_START_RAD and progress.completed)
+            or bool(progress.failure())
             or driver.rejected > before
         ),
         HOME_TIMEOUT_S,
@@ -1119,6 +1131,14 @@ def check_home(driver: DriverUnderTest) -> str:
         driver.rejected == before,
         f"home refused: {driver.status.reason}",
         "accept a home command while idle (ArmDriver.home drives to the start pose)",
+    )
+    require(
+        progress.completed,
+        f"the statuses said {progress.failure() or progress.ended or 'nothing of its end'}"
+        + ("" if progress.moving_since is not None else ", and nothing of the move"),
+        f"while homing publish state 'executing' with reason {HOMING_REASON!r}, then 'idle' "
+        f"with arm.home_ended_reason(report) ('{HOME_ENDED}completed' once at the start pose); "
+        + DRIVER_SERVER_HINT,
     )
     require(
         driver.away_from_start() < AT_START_RAD,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -230,6 +231,20 @@ def test_a_console_with_no_page_open_takes_no_joint_states_or_frames(console_on_
             stream.undeclare()
 
 
+def test_every_thread_of_the_console_runs_at_its_lower_priority() -> None:
+    """--nice lowers every thread's priority, also those zenoh and viser start after it (Linux
+    keeps a nice value per thread); the default, 10, and 0, the shell's."""
+    router = f"tcp/127.0.0.1:{free_port()}"
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    with running("gpn_hil.interface.router", "--listen", router):
+        for args, lowered in ((("--nice", "4"), 4), ((), 10), (("--nice", "0"), 0)):
+            console = ("--connect", router, "--port", str(free_port()), *args)
+            with running("gpn_hil.console", *console) as daemon:
+                threads = list(Path(f"/proc/{daemon.process.pid}/task").iterdir())
+                nice = {os.getpriority(os.PRIO_PROCESS, int(task.name)) for task in threads}
+                assert len(threads) > 1 and nice == {min(19, own + lowered)}, (args, nice)
+
+
 def test_the_console_command_refuses_a_bad_port_and_a_missing_stack() -> None:
     import subprocess
     import sys
@@ -240,6 +255,8 @@ def test_the_console_command_refuses_a_bad_port_and_a_missing_stack() -> None:
 
     bad_port = console("--port", "70000")
     assert bad_port.returncode == 2 and "--port must be 1…65535" in bad_port.stderr
+    too_nice = console("--nice", "20")
+    assert too_nice.returncode == 2 and "--nice must be 0…19, got 20" in too_nice.stderr
     nobody = f"tcp/127.0.0.1:{free_port()}"
     missing = console("--connect", nobody, "--port", str(free_port()))
     assert missing.returncode == 3, missing.stderr

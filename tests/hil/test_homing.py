@@ -16,12 +16,18 @@ import numpy as np
 import pytest
 
 from gpn_hil import shipped
-from gpn_hil.hil.arm_commands import ArmCommands, HomeProgress
+from gpn_hil.hil.arm_commands import ArmCommands
 from gpn_hil.hil.operator import Operator
 from gpn_hil.hil.planner_daemon import PlannerDaemon, load_live_sampler
 from gpn_hil.hil.stack import wait_for
 from gpn_hil.interface import messages
-from gpn_hil.interface.arm import ArmDriver, ExecutionOutcome, ExecutionReport, Monitor
+from gpn_hil.interface.arm import (
+    ArmDriver,
+    ExecutionOutcome,
+    ExecutionReport,
+    HomeProgress,
+    Monitor,
+)
 from gpn_hil.interface.requests import AttemptOutcome, RequestStatus, ThrowRequest
 from gpn_hil.motion.trajectory import JointTrajectory
 from tests.drivers.test_driver_server import serving

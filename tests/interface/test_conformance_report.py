@@ -12,9 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from gpn_hil.hil.stack import free_port
-from gpn_hil.interface import messages
-from gpn_hil.interface.arm import joint_state_msg
+from gpn_hil.hil.stack import free_port, wait_for, wait_until_matched
+from gpn_hil.interface import conformance, messages
+from gpn_hil.interface.arm import HOME_ENDED, HOMING_REASON, joint_state_msg
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.conformance import (
     FAILED,
@@ -24,6 +24,7 @@ from gpn_hil.interface.conformance import (
     CheckFailedError,
     ConformanceError,
     DriverUnderTest,
+    check_home,
     check_joint_state_rate,
     median_period,
     require,
@@ -206,3 +207,72 @@ def test_rate_check_fails_a_50_hz_publisher_with_the_likely_cause(model) -> None
         _rate_check(model, period=0.02)
     assert "median period 20.0 ms (50 Hz) over 100 header stamps" in failed.value.detail
     assert "≥ 100 Hz" in failed.value.likely_cause
+
+
+def _home_check(model, homing: str, ended: str) -> str:
+    """`check_home` against a fake driver on the bus whose arm is at the start pose, and which
+    answers a home with an 'executing' status reasoned `homing`, then an 'idle' one `ended`."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    start = np.asarray(model.start_pose, float)
+    still = np.repeat(start[None], 2, axis=0)
+    throw = JointTrajectory(np.array([0.0, 1.0]), still, 0 * still, 0 * still, RIGHT_ARM_JOINTS)
+    stop = threading.Event()
+    with open_session(listen=[endpoint]) as fake_driver, open_session(connect=[endpoint]) as bus:
+        statuses = fake_driver.declare_publisher(messages.DRIVER_STATUS_KEY)
+        states = fake_driver.declare_publisher(messages.JOINT_STATES_KEY)
+
+        def status(state: str, reason: str) -> None:
+            msg = messages.message_type("gpn_hil_msgs/msg/DriverStatus")(
+                header=messages.header(time.time(), "base"),
+                backend="fake",
+                state=state,
+                reason=reason,
+                throw_id=0,
+                rejected=0,
+            )
+            statuses.put(messages.encode(msg))
+
+        def home(sample) -> None:
+            status("executing", homing)
+            time.sleep(0.05)
+            status("idle", ended)
+
+        def publish_states() -> None:
+            while not stop.wait(0.01):
+                states.put(
+                    messages.encode(
+                        joint_state_msg(time.time(), RIGHT_ARM_JOINTS, start, 0 * start)
+                    )
+                )
+
+        homes = fake_driver.declare_subscriber(messages.HOME_KEY, home)
+        publisher = threading.Thread(target=publish_states)
+        publisher.start()
+        try:
+            with DriverUnderTest(bus, (throw, 0.5), model.limits) as driver:
+                assert wait_until_matched(bus, messages.HOME_KEY, timeout=30)
+                status("idle", "")
+                assert wait_for(lambda: driver.state == "idle" and driver.position is not None, 30)
+                return check_home(driver)
+        finally:
+            stop.set()
+            publisher.join()
+            homes.undeclare()
+
+
+def test_home_check_passes_a_home_worded_as_the_contract_says(model) -> None:
+    assert _home_check(model, HOMING_REASON, f"{HOME_ENDED}completed").startswith(
+        "back at the start pose"
+    )
+
+
+def test_home_check_fails_a_home_worded_otherwise_with_the_likely_cause(model, monkeypatch) -> None:
+    # Wrong wording fails whenever the wait ends; a short one keeps the test short.
+    monkeypatch.setattr(conformance, "HOME_TIMEOUT_S", 2.0)
+    with pytest.raises(CheckFailedError) as failed:
+        _home_check(model, "homing", "done")
+    assert "nothing of the move" in failed.value.detail
+    assert f"reason {HOMING_REASON!r}" in failed.value.likely_cause
+    with pytest.raises(CheckFailedError) as failed:
+        _home_check(model, HOMING_REASON, "done")
+    assert "the statuses said nothing of its end" in failed.value.detail
