@@ -16,8 +16,10 @@
    nothing here), the console at its default nice 10 and at nice 0; with the console serving
    a headless browser on this same machine (whose software WebGL takes CPU from the stack, as
    a real operator's GPU-drawn browser on another machine does not), and with that browser at
-   the lowest CPU priority (nice 19); the kinds alternate in blocks so each sees the same
-   machine.
+   the lowest CPU priority (nice 19); the kinds alternate in blocks (each block starting at the
+   next kind) so each sees the same machine, and each ratio comes with a bootstrap interval
+   over the run's requests (which leaves out how runs differ, and at p99 rests on the few
+   slowest requests).
 
     python benchmarks/console_speed.py [--requests 30] [--blocks 2] [--loads 5]
     python benchmarks/console_speed.py --latency-only --kinds none console   # two kinds only
@@ -34,6 +36,7 @@ import threading
 import time
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import viser
 import websockets.sync.client
@@ -42,9 +45,9 @@ from viser.extras import ViserUrdf
 from websockets.typing import Subprotocol
 
 from gpn_hil.console import headless
-from gpn_hil.console.app import Console
+from gpn_hil.console.app import PAGE_OPENED, Console
 from gpn_hil.hil.operator import Operator
-from gpn_hil.hil.stack import free_port, local_stack, running, wait_for
+from gpn_hil.hil.stack import Daemon, free_port, local_stack, running, wait_for
 from gpn_hil.interface.bus import open_session
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
@@ -121,12 +124,34 @@ def pose_cost(poses: int = 200) -> tuple[float, float]:
         server.stop()
 
 
+# The one message a browser's page sends first (viser's ViewerCameraMessage, as msgpack): viser
+# counts a client as connected, and runs the console's page-open callback, only once it has it.
+CAMERA_MESSAGE = {
+    "type": "ViewerCameraMessage",
+    "wxyz": (1.0, 0.0, 0.0, 0.0),
+    "position": (3.0, 3.0, 3.0),
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 900,
+    "image_width": 1400,
+    "look_at": (0.0, 0.0, 0.0),
+    "up_direction": (0.0, 0.0, 1.0),
+}
+
+
 @contextlib.contextmanager
-def remote_page(port: int):
-    """A page open on another machine, as the console sees it: a websocket speaking viser's
-    subprotocol that takes every message the console sends (the scene, then each pose and
-    frame) and draws nothing here, so the stack's cores are shared with the console alone."""
-    socket = websockets.sync.client.connect(
+def remote_page(port: int, console: Daemon):
+    """A page open on another machine, as the `console` process sees one: a websocket speaking
+    viser's subprotocol that sends the camera message a page sends first, then takes every
+    message the console sends (the scene, then each pose and frame) and draws nothing here.
+    Yields [bytes received so far]. Its reader thread runs in this process, beside the
+    requests it times: if anything, a bias against the console.
+
+    Raises:
+        SystemExit: the console did not log the page as open (`app.PAGE_OPENED`) within 60 s.
+    """
+    page = websockets.sync.client.connect(
         f"ws://127.0.0.1:{port}",
         subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
         max_size=None,
@@ -134,16 +159,19 @@ def remote_page(port: int):
     received = [0]
 
     def read() -> None:
-        with contextlib.suppress(websockets.exceptions.ConnectionClosed):
-            for message in socket:
+        with contextlib.suppress(websockets.exceptions.ConnectionClosedOK):
+            for message in page:
                 received[0] += len(message)
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     try:
+        page.send(msgspec.msgpack.encode(CAMERA_MESSAGE))
+        if not wait_for(lambda: any(PAGE_OPENED in line for line in console.log), 60):
+            raise SystemExit(f"the console did not take the page as open: {console.log[-5:]}")
         yield received
     finally:
-        socket.close()
+        page.close()
         reader.join(timeout=10)
 
 
@@ -215,16 +243,21 @@ def main() -> None:
     latencies: dict[str, list[float]] = {kind: [] for kind in kinds}
     received: dict[str, int] = {}
     for block in range(args.blocks):
-        for name in args.kinds:
+        # Each block starts at the next kind, so no kind always runs first in its block.
+        shift = block % len(args.kinds)
+        for name in args.kinds[shift:] + args.kinds[:shift]:
             kind, console_args = KINDS[name]
             with contextlib.ExitStack() as stack:
                 endpoint = stack.enter_context(local_stack(fast=True))
                 port = free_port()
+                console = None
                 if console_args is not None:
-                    console = ["--connect", endpoint, "--port", str(port), *console_args]
-                    stack.enter_context(running("gpn_hil.console", *console))
+                    arguments = ["--connect", endpoint, "--port", str(port), "-v", *console_args]
+                    console = stack.enter_context(running("gpn_hil.console", *arguments))
+                page = None
                 if name.startswith("remote-page"):
-                    page = stack.enter_context(remote_page(port))
+                    assert console is not None
+                    page = stack.enter_context(remote_page(port, console))
                 elif name.endswith("browser"):
                     driver = headless.open_browser()
                     stack.callback(driver.quit)
@@ -233,7 +266,7 @@ def main() -> None:
                     driver.get(f"http://127.0.0.1:{port}")
                 picks = targets(args.requests, 10 * block)
                 latencies[kind] += list(request_latencies(endpoint, picks))
-                if name.startswith("remote-page"):
+                if page is not None:
                     received[kind] = received.get(kind, 0) + page[0]
     for kind, count in received.items():
         print(f"{kind}: the page received {count / 1e6:.1f} MB in all")

@@ -16,11 +16,13 @@ figures, beside the medians of the rest, so a wild throw can be told apart: a st
 a late release, a wrong release velocity, or none of these (then the cause is elsewhere).
 
 `--load busy` runs two busy loops (`python -c "while True: pass"`) beside the stack while it
-throws, as a 2-core host busy with other work has. Each stack process's CPU use over the
-throws is printed too, as a share of one core (Linux: read from /proc).
+throws, as a 2-core host busy with other work has; `--load busy-nice` runs them at nice 19, so
+that every stack process comes before them: whether what goes wrong under load is the CPU the
+stack is denied. Each stack process's CPU use over the throws is printed too, as a share of one
+core (Linux: read from /proc).
 
     python benchmarks/wild_throws.py [--column baxter+gap] [--throws 3] [--wild 0.3]
-        [--load none|busy] [--results report/results.json] [--json FILE]
+        [--load none|busy|busy-nice] [--results report/results.json] [--json FILE]
     python benchmarks/wild_throws.py --summarise FILE   # a saved run's rows, printed again
 
 Real time: about 4 s a throw (75 throws: 5 min).
@@ -84,13 +86,14 @@ def cpu_seconds(pid: int) -> float:
 
 @contextlib.contextmanager
 def busy(load: str) -> Iterator[None]:
-    """Two busy loops for the block when `load` is "busy". Each loop ends by itself once this
-    process is gone, however it ends (a SIGKILL runs no `finally`)."""
+    """Two busy loops for the block when `load` is "busy" (at nice 19: "busy-nice"). Each loop
+    ends by itself once this process is gone, however it ends (a SIGKILL runs no `finally`)."""
     spin = f"import os\nwhile os.getppid() == {os.getpid()}: pass"
     hogs: list[subprocess.Popen] = []
     try:
-        if load == "busy":
-            hogs += [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(2)]
+        if load in ("busy", "busy-nice"):
+            nice = ["nice", "-n", "19"] if load == "busy-nice" else []
+            hogs += [subprocess.Popen([*nice, sys.executable, "-c", spin]) for _ in range(2)]
         yield
     finally:
         for hog in hogs:
@@ -227,7 +230,7 @@ def main() -> None:
     parser.add_argument("--column", choices=list(COLUMNS), default="baxter+gap")
     parser.add_argument("--throws", type=int, default=3, help="seeds per target (3)")
     parser.add_argument("--wild", type=float, default=0.3, help="m off that counts as wild")
-    parser.add_argument("--load", choices=["none", "busy"], default="none")
+    parser.add_argument("--load", choices=["none", "busy", "busy-nice"], default="none")
     parser.add_argument("--results", type=Path, default=Path("report/results.json"))
     parser.add_argument("--json", type=Path, help="also write every row here")
     parser.add_argument(

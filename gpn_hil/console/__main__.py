@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -15,22 +16,26 @@ from gpn_hil.interface.bus import (
 )
 from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
 
-# Measured in benchmarks/console_speed.py (docs/stack.md): with a page open, the console at
-# nice 0 beside the planner and the driver on two cores slows their requests.
+# The console is a viewer: where it shares a machine with the planner and the arm driver, they
+# come first (what a page open costs the stack: benchmarks/console_speed.py, docs/stack.md).
 DEFAULT_NICE = 10
 MAX_NICE = 19
 
 
 def lower_priority(increment: int) -> None:
-    """Add `increment` to the nice value of every thread of this process (at most 19).
+    """Add `increment` to the nice value of every thread of this process (at most 19; Linux).
 
     Linux keeps a nice value per thread, and `os.nice` changes only the caller's; the threads
     started later (zenoh's, viser's) inherit their creator's value, so all of them run lower.
     """
+    if increment == 0:
+        return
     for task in Path("/proc/self/task").iterdir():
         thread = int(task.name)
-        current = os.getpriority(os.PRIO_PROCESS, thread)
-        os.setpriority(os.PRIO_PROCESS, thread, min(MAX_NICE, current + increment))
+        # A thread may end between the listing and the call (zenoh's idle pool threads do).
+        with contextlib.suppress(ProcessLookupError):
+            current = os.getpriority(os.PRIO_PROCESS, thread)
+            os.setpriority(os.PRIO_PROCESS, thread, min(MAX_NICE, current + increment))
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -40,6 +40,9 @@ from gpn_hil.motion.obstacles import ObstacleMap, ObstacleMapError
 from gpn_hil.robot.baxter import BaxterModel
 
 logger = logging.getLogger(__name__)
+# Logged (at INFO) when a page opens: from then on the console takes the joint states and the
+# tracker frames and draws them.
+PAGE_OPENED = "following the arm and the ball"
 # The ball's label in tracker frames (docs/contract.md, MocapFrame).
 BALL_LABEL = "ball"
 # How long the console's own request may take, end to end: ten real-time throws take ~60 s.
@@ -250,12 +253,14 @@ class Console:
                     self.session.declare_subscriber(messages.JOINT_STATES_KEY, self._on_joints),
                     self.session.declare_subscriber(messages.FRAMES_KEY, self._on_frame),
                 ]
+            logger.info("a page opened (%d open): %s", self._pages, PAGE_OPENED)
 
     def _page_closed(self, client) -> None:
         with self._pages_lock:
             self._pages -= 1
             if self._pages == 0:
                 self._close_streams()
+            logger.info("a page closed (%d open)", self._pages)
 
     def _close_streams(self) -> None:
         for subscriber in self._streams:

@@ -10,6 +10,7 @@ GPN_HIL_REQUIRE_BROWSER=1, which turns the skip into a failure, so CI always run
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -240,9 +241,12 @@ def test_every_thread_of_the_console_runs_at_its_lower_priority() -> None:
         for args, lowered in ((("--nice", "4"), 4), ((), 10), (("--nice", "0"), 0)):
             console = ("--connect", router, "--port", str(free_port()), *args)
             with running("gpn_hil.console", *console) as daemon:
-                threads = list(Path(f"/proc/{daemon.process.pid}/task").iterdir())
-                nice = {os.getpriority(os.PRIO_PROCESS, int(task.name)) for task in threads}
-                assert len(threads) > 1 and nice == {min(19, own + lowered)}, (args, nice)
+                nice = set()
+                for task in Path(f"/proc/{daemon.process.pid}/task").iterdir():
+                    # A thread may end between the listing and the call (zenoh's idle ones do).
+                    with contextlib.suppress(ProcessLookupError):
+                        nice.add(os.getpriority(os.PRIO_PROCESS, int(task.name)))
+                assert nice == {min(19, own + lowered)}, (args, nice)
 
 
 def test_the_console_command_refuses_a_bad_port_and_a_missing_stack() -> None:

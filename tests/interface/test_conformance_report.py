@@ -221,37 +221,46 @@ def _home_check(model, homing: str, ended: str) -> str:
         statuses = fake_driver.declare_publisher(messages.DRIVER_STATUS_KEY)
         states = fake_driver.declare_publisher(messages.JOINT_STATES_KEY)
 
-        def status(state: str, reason: str) -> None:
-            msg = messages.message_type("gpn_hil_msgs/msg/DriverStatus")(
-                header=messages.header(time.time(), "base"),
-                backend="fake",
-                state=state,
-                reason=reason,
-                throw_id=0,
-                rejected=0,
-            )
-            statuses.put(messages.encode(msg))
+        current = ["idle", ""]  # state, reason: what the status says, as a driver's
+        publishing = threading.Lock()  # a status is built and put in one go, as a driver's
+
+        def status(*change: str) -> None:
+            """Publish the status, first changed to `change` (state, reason) if given."""
+            with publishing:
+                if change:
+                    current[:] = change
+                msg = messages.message_type("gpn_hil_msgs/msg/DriverStatus")(
+                    header=messages.header(time.time(), "base"),
+                    backend="fake",
+                    state=current[0],
+                    reason=current[1],
+                    throw_id=0,
+                    rejected=0,
+                )
+                statuses.put(messages.encode(msg))
 
         def home(sample) -> None:
             status("executing", homing)
             time.sleep(0.05)
             status("idle", ended)
 
-        def publish_states() -> None:
-            while not stop.wait(0.01):
+        def publish() -> None:  # joint states at 100 Hz, the status again at 10 Hz
+            for tick in itertools.count():
+                if stop.wait(0.01):
+                    break
+                zero = np.zeros(7)
                 states.put(
-                    messages.encode(
-                        joint_state_msg(time.time(), RIGHT_ARM_JOINTS, start, 0 * start)
-                    )
+                    messages.encode(joint_state_msg(time.time(), RIGHT_ARM_JOINTS, start, zero))
                 )
+                if tick % 10 == 0:
+                    status()
 
         homes = fake_driver.declare_subscriber(messages.HOME_KEY, home)
-        publisher = threading.Thread(target=publish_states)
+        publisher = threading.Thread(target=publish)
         publisher.start()
         try:
             with DriverUnderTest(bus, (throw, 0.5), model.limits) as driver:
                 assert wait_until_matched(bus, messages.HOME_KEY, timeout=30)
-                status("idle", "")
                 assert wait_for(lambda: driver.state == "idle" and driver.position is not None, 30)
                 return check_home(driver)
         finally:
