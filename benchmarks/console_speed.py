@@ -13,7 +13,8 @@
 3. request → first trajectory (the planner's latency, as in hil_latency.py), fast emulator,
    with no console; with the console and no page open; with a page open on another machine,
    as the console sees one (`remote_page`: a websocket that takes every message and draws
-   nothing here), the console at its default nice 10 and at nice 0; with the console serving
+   nothing here); each of those two with the console at its default nice 10 and at nice 0;
+   with the console serving
    a headless browser on this same machine (whose software WebGL takes CPU from the stack, as
    a real operator's GPU-drawn browser on another machine does not), and with that browser at
    the lowest CPU priority (nice 19); the kinds alternate in blocks (each block starting at the
@@ -21,7 +22,7 @@
    over the run's requests (which leaves out how runs differ, and at p99 rests on the few
    slowest requests).
 
-    python benchmarks/console_speed.py [--requests 30] [--blocks 2] [--loads 5]
+    python benchmarks/console_speed.py [--requests 30] [--blocks 2] [--loads 5] [--pause 0]
     python benchmarks/console_speed.py --latency-only --kinds none console   # two kinds only
 
 The latencies are measured first, in a process that has not yet hosted a console or a browser.
@@ -53,10 +54,11 @@ from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 
 # --kinds names: the stacks whose request latencies are compared, and the console's arguments
-# (None: no console). Each console runs at its default nice (10) but "remote-page-nice0".
+# (None: no console). Each console runs at its default nice (10) but the "-nice0" kinds.
 KINDS = {
     "none": ("no console", None),
     "console": ("console, no page open", ()),
+    "console-nice0": ("console, no page open, at nice 0", ("--nice", "0")),
     "remote-page": ("console + a remote page (its socket only)", ()),
     "remote-page-nice0": ("the same, console at nice 0", ("--nice", "0")),
     "browser": ("console + browser", ()),
@@ -228,7 +230,14 @@ def main() -> None:
         nargs="+",
         choices=list(KINDS),
         default=list(KINDS),
-        help="the stacks whose latencies alternate (all six; the first is the baseline)",
+        help="the stacks whose latencies alternate (all seven; the first is the baseline)",
+    )
+    parser.add_argument(
+        "--pause",
+        type=float,
+        default=0.0,
+        help="s between a request's result and the next request (0: at once, as the planner's "
+        "retries follow each other; an operator's next throw comes seconds later)",
     )
     parser.add_argument(
         "--latency-only",
@@ -265,7 +274,7 @@ def main() -> None:
                         lowest_priority(driver)
                     driver.get(f"http://127.0.0.1:{port}")
                 picks = targets(args.requests, 10 * block)
-                latencies[kind] += list(request_latencies(endpoint, picks))
+                latencies[kind] += list(request_latencies(endpoint, picks, args.pause))
                 if page is not None:
                     received[kind] = received.get(kind, 0) + page[0]
     for kind, count in received.items():

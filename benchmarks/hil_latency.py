@@ -52,9 +52,10 @@ def request_latency(count: int, model: str | None = None) -> np.ndarray:
         return request_latencies(endpoint, targets(count, 1))
 
 
-def request_latencies(endpoint: str, picks: np.ndarray) -> np.ndarray:
+def request_latencies(endpoint: str, picks: np.ndarray, pause_s: float = 0.0) -> np.ndarray:
     """s from putting a one-attempt request for each target of `picks` (N, 2) to receiving the
-    planner's ThrowCommand, on the stack at `endpoint` (also used by console_speed.py)."""
+    planner's ThrowCommand, on the stack at `endpoint` (also used by console_speed.py). Each
+    request is put once the last one's result came, and `pause_s` later."""
     received: list[float] = []
     latencies = []
     with open_session(connect=[endpoint]) as session:
@@ -78,6 +79,7 @@ def request_latencies(endpoint: str, picks: np.ndarray) -> np.ndarray:
             wait_for(lambda: results, 30)
             if received:
                 latencies.append(received[0] - sent)
+            time.sleep(pause_s)
     return np.array(latencies)
 
 
