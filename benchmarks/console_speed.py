@@ -14,13 +14,12 @@
    with no console; with the console and no page open; with a page open on another machine,
    as the console sees one (`remote_page`: a websocket that takes every message and draws
    nothing here); each of those two with the console at its default nice 10 and at nice 0;
-   with the console serving
-   a headless browser on this same machine (whose software WebGL takes CPU from the stack, as
-   a real operator's GPU-drawn browser on another machine does not), and with that browser at
-   the lowest CPU priority (nice 19); the kinds alternate in blocks (each block starting at the
-   next kind) so each sees the same machine, and each ratio comes with a bootstrap interval
-   over the run's requests (which leaves out how runs differ, and at p99 rests on the few
-   slowest requests).
+   with the console serving a headless browser on this same machine (whose software WebGL
+   takes CPU from the stack, as a real operator's GPU-drawn browser on another machine does
+   not), and with that browser at the lowest CPU priority (nice 19); the kinds alternate in
+   blocks (each block starting at the next kind) so each sees the same machine, and each ratio
+   comes with a bootstrap interval over the run's requests (which leaves out how runs differ,
+   and at p99 rests on the few slowest requests).
 
     python benchmarks/console_speed.py [--requests 30] [--blocks 2] [--loads 5] [--pause 0]
     python benchmarks/console_speed.py --latency-only --kinds none console   # two kinds only

@@ -241,7 +241,8 @@ def _home_check(model, homing: str, ended: str) -> str:
 
         def home(sample) -> None:
             status("executing", homing)
-            time.sleep(0.05)
+            # Long enough for the 10 Hz status to say it again: one lost put loses nothing.
+            time.sleep(0.3)
             status("idle", ended)
 
         def publish() -> None:  # joint states at 100 Hz, the status again at 10 Hz
