@@ -13,6 +13,11 @@ emulated frames are also streamed as a NatNet server (ports 1510/1511), so stand
 clients can read the emulator. Obstacles (they occlude cameras) come from `--obstacles FILE` and
 from world/obstacles. Once a second the daemon publishes its counters on tracking/status (JSON).
 
+A throw nobody sees land ends "not observed" once the tracker has gone `LandingSettings.timeout_s`
+without the ball. Time is the frames' clock, and a silent source adds the wall time it is silent,
+except the emulator's before its ball is at rest: that is the emulator running behind, and only
+`GROUND_TRUTH_STALL_S` of it ends the throw.
+
 A source that does not number throws (NatNet, a robot's own ground truth) gives events throw id
 0; the daemon then attributes them to the throw the arm driver last reported executing (its
 status on robot/status), which is the throw the planner is waiting for.
@@ -61,6 +66,13 @@ GROUND_TRUTH_RESYNC_BATCHES = 50
 # batch to the next of a throw: beyond it the batch is dropped (a clock jump), and a stream that
 # goes on from there is re-based as above. Filming 10 s of nothing takes about 0.5 s.
 GROUND_TRUTH_MAX_GAP_S = 10.0
+# A silent NatNet source is time passing: Motive streams frames whether or not it sees the
+# ball, so silence is the Motive PC or the link gone. The emulator's ground truth runs on the
+# emulator's clock (in fast mode ahead of the wall), and a pause in it before its ball is at
+# rest is that clock standing still (the emulator denied the CPU under load), not the ball out
+# of sight: the throw's own frames carry its timeout. Only a silence this long (a source that
+# died mid-throw; within the planner's 10 s wait for a landing) ends such a throw.
+GROUND_TRUTH_STALL_S = 5.0
 
 
 class TrackerDaemon:
@@ -145,6 +157,7 @@ class TrackerDaemon:
         self.status_out = declare_publisher(session, messages.TRACKER_STATUS_KEY)
         self._last_status = 0.0
         self._last_frame_wall = time.monotonic()
+        self._truth_at_rest = False  # the last ground truth showed the ball at rest
 
     def _count(self, reason: str, detail: str) -> None:
         self.errors[reason] += 1
@@ -211,6 +224,7 @@ class TrackerDaemon:
             ("times", "ball", "arm", "phase"), (times, ball, arm, phases), strict=True
         ):
             self._truth[key].append(values)
+        self._truth_at_rest = bool(phases[-1] == messages.BALL_AT_REST)
         joined = {k: np.concatenate(v) for k, v in self._truth.items()}
         if len(joined["times"]) < 2:
             return
@@ -274,33 +288,50 @@ class TrackerDaemon:
 
     def poll(self) -> None:
         """One turn of the loop: inputs, the silent-source timeout, the status."""
+        # The source is silent only while nothing waits for us: a tracker that was itself
+        # descheduled finds the frames of that time queued, so the silence it counts ends when
+        # it last looked, not when it got the CPU back.
+        looked = time.monotonic()
+        if not self._receive():
+            self._check_silence(looked - self._last_frame_wall)
+        if time.monotonic() - self._last_status >= 1.0:
+            self._last_status = time.monotonic()
+            self.status_out.put(json.dumps(self.status()).encode())
+
+    def _receive(self) -> bool:
+        """Handle the next input, waiting up to ~0.1 s for one; whether it was ball data."""
         if self.natnet_client is not None:
             frame = self.natnet_client.receive()
             if frame is not None:
                 self.handle_frame(frame)
-        else:
-            try:
-                kind, sample = self.inbox.get(timeout=0.05)
-            except queue.Empty:
-                kind = None
-            if kind == "truth":
-                self.on_truth(sample.payload.to_bytes())
-            elif kind == "obstacles":
-                self.on_obstacles(sample.payload.to_bytes())
-        last_time = self.tracker.last_frame_time
-        if last_time is not None:
-            silent = time.monotonic() - self._last_frame_wall
-            event = self.tracker.check_timeout(last_time + silent)
-            if event is not None:
-                from gpn_hil.interface.landing import landing_to_msg
+            return frame is not None
+        try:
+            kind, sample = self.inbox.get(timeout=0.05)
+        except queue.Empty:
+            return False
+        if kind == "obstacles":
+            self.on_obstacles(sample.payload.to_bytes())
+            return False
+        self.on_truth(sample.payload.to_bytes())
+        return True
 
-                event = self._attributed(event)
-                self.landing_out.put(messages.encode(landing_to_msg(event)))
-                self.events_published += 1
-                logger.info("throw %d: no landing observed", event.throw_id)
-        if time.monotonic() - self._last_status >= 1.0:
-            self._last_status = time.monotonic()
-            self.status_out.put(json.dumps(self.status()).encode())
+    def _check_silence(self, silent: float) -> None:
+        """The "not observed" event of a throw whose source has been `silent` s since its last
+        frame, once the tracker's timeout has passed."""
+        last_time = self.tracker.last_frame_time
+        if last_time is None:
+            return
+        emulator_behind = self.mocap is not None and not self._truth_at_rest
+        if emulator_behind and silent < GROUND_TRUTH_STALL_S:
+            silent = 0.0
+        event = self.tracker.check_timeout(last_time + max(0.0, silent))
+        if event is not None:
+            from gpn_hil.interface.landing import landing_to_msg
+
+            event = self._attributed(event)
+            self.landing_out.put(messages.encode(landing_to_msg(event)))
+            self.events_published += 1
+            logger.info("throw %d: no landing observed", event.throw_id)
 
     def status(self) -> dict:
         dropped = dict(self.errors) | {f"frame: {k}": v for k, v in self.tracker.dropped.items()}

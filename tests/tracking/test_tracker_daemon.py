@@ -99,7 +99,8 @@ def test_landing_over_zenoh_survives_bad_input(model, floor_throws) -> None:
             assert np.linalg.norm(event.point - result.landing_point) < 0.01
             assert event.time == pytest.approx(truth.times[0] + result.landing_time, abs=0.01)
         assert any(not e.final for e in listener.events)  # forecasts in flight
-        # A throw the cameras lose right after release: "not observed", after the timeout.
+        # A throw whose ground truth stops right after release, before the ball is at rest (an
+        # emulator that died mid-throw): "not observed", once the silence is past a stall.
         lost = GroundTruth.from_throw(floor_throws[0], kinematics, throw_id=9, start_time=clock)
         seen = lost.times <= lost.times[0] + floor_throws[0].ball_times[0] + 0.03
         _publish(
@@ -116,6 +117,41 @@ def test_landing_over_zenoh_survives_bad_input(model, floor_throws) -> None:
         # The emulated frames were also streamed as NatNet.
         frames = [natnet.receive() for _ in range(20)]
         assert any(f is not None and f.ball() is not None for f in frames)
+
+
+def test_an_emulator_that_stalls_mid_flight_does_not_lose_the_ball(model, floor_throws) -> None:
+    """A fast-mode emulator denied the CPU for longer than the landing timeout mid-flight: its
+    clock stood still, so the ball it throws on afterwards is still in flight and lands."""
+    from tracking.landing import LandingSettings
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    result = floor_throws[0]
+    truth = GroundTruth.from_throw(result, ArmKinematics(model), throw_id=5, start_time=0.0)
+    batches = ground_truth_to_msgs(truth, batch_s=0.01)
+    mid_flight = truth.times[0] + result.ball_times[0] + 0.3  # 0.3 s after release
+    stall_at = next(i for i, m in enumerate(batches) if m.times[0] >= mid_flight)
+    with (
+        running(TRACKER, "--listen", endpoint) as daemon,
+        open_session(connect=[endpoint]) as session,
+    ):
+        listener = Listener(session)
+        publisher = session.declare_publisher(
+            messages.GROUND_TRUTH_KEY, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        assert wait_until_matched(publisher, timeout=30)
+        for msg in batches[:stall_at]:
+            publisher.put(messages.encode(msg))
+        # The stall: longer than the timeout by half of it, and known to have passed in the
+        # daemon (its status, once a second, comes after it).
+        time.sleep(1.5 * LandingSettings().timeout_s)
+        statuses = len(listener.status)
+        assert wait_for(lambda: len(listener.status) > statuses, 60)
+        for msg in batches[stall_at:]:
+            publisher.put(messages.encode(msg))
+        assert wait_for(lambda: listener.final(5) is not None, 60), "\n".join(daemon.log)
+        event = listener.final(5)
+        assert event.outcome == LandingOutcome.LANDED, "\n".join(daemon.log)
+        assert np.linalg.norm(event.point - result.landing_point) < 0.01
 
 
 def test_a_batch_stamped_a_day_ahead_does_not_blind_the_tracker(model, floor_throws) -> None:
