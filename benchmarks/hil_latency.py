@@ -12,6 +12,9 @@ Real daemons on loopback zenoh (`gpn_hil.hil.stack.local_stack`):
 Then the planner's share of (1), in this process with the daemon's own planner and sampler
 on the same targets: sampling, refining (target: both ≤ 10 ms median) and ruckig + fcl.
 
+With `--planning-only --against TREE`, only that share, in alternating rounds on both trees, and
+the ratio of their sampling + refining medians.
+
 With `--against TREE` (another checkout, e.g. `git worktree add /tmp/landed c181a2d`, the code
 before issue #15), (1) runs in alternating rounds on this tree's stack and on TREE's (this
 script run with TREE first on the path), so both see the same machine load, and the ratio of
@@ -141,8 +144,9 @@ def latency_on(tree: Path, count: int, model: str | None = None) -> np.ndarray:
     return np.array(json.loads(result.stdout.splitlines()[-1]))
 
 
-def planning_share(picks: np.ndarray, request_p50_ms: float, model: str) -> None:
-    """Print where the daemon's planner spends a first attempt on each of (N, 2) `picks`."""
+def planning_times(picks: np.ndarray, model: str) -> dict[str, list[float]]:
+    """ms the daemon's planner spends sampling, refining and checking (ruckig + fcl) on a first
+    attempt at each of (N, 2) `picks`, in this process."""
     import torch
 
     from gpn_hil.hil.planner_daemon import load_live_sampler
@@ -162,17 +166,50 @@ def planning_share(picks: np.ndarray, request_p50_ms: float, model: str) -> None
     plans.clear()
     for k, target in enumerate(picks):  # seeded as the requests were
         RetryLoop(planner, execute, target, 0.1, 1, seed=k).run()
-    ms = {
-        part: 1e3 * np.array([getattr(plan.times, part) for plan in plans])
+    return {
+        part: [1e3 * getattr(plan.times, part) for plan in plans]
         for part in ("sampling", "refining", "checking")
     }
-    first = ms["sampling"] + ms["refining"]
-    print(
-        f"planning ({len(plans)} first attempts, this process, the daemon's planner): sampling "
-        f"{np.median(ms['sampling']):.1f} ms, refining {np.median(ms['refining']):.1f} ms, "
-        f"ruckig + fcl {np.median(ms['checking']):.1f} ms (medians); sampling + refining "
-        f"{np.median(first):.1f} ms median (target ≤ 10 ms), p99 {np.percentile(first, 99):.1f} "
-        f"ms, {100 * np.median(first) / request_p50_ms:.0f} % of request → first trajectory p50"
+
+
+def planning_on(tree: Path, count: int, model: str) -> dict[str, list[float]]:
+    """`planning_times` in the checkout at `tree` (this script, its code first)."""
+    environment = {**os.environ, "PYTHONPATH": str(tree)}
+    command = [sys.executable, str(Path(__file__).resolve()), "--requests", str(count)]
+    result = subprocess.run(
+        [*command, "--model", model, "--planning-only"],
+        cwd=tree,
+        env=environment,
+        capture_output=True,
+        text=True,
+    )
+    if result.returncode != 0:
+        raise SystemExit(f"the planner at {tree} failed:\n{result.stderr[-2000:]}")
+    return json.loads(result.stdout.splitlines()[-1])
+
+
+def compare_planning(against: Path, rounds: int, count: int, model: str) -> None:
+    """Print the planner's share on this tree and on `against`, in alternating rounds, and the
+    ratio of their sampling + refining medians."""
+    here = Path(__file__).resolve().parents[1]
+    runs: dict[Path, dict[str, list[float]]] = {here: {}, against: {}}
+    for _ in range(rounds):
+        for tree, joined in runs.items():
+            for part, values in planning_on(tree, count, model).items():
+                joined.setdefault(part, []).extend(values)
+    first = {}
+    for tree, joined in runs.items():
+        first[tree] = np.median(np.add(joined["sampling"], joined["refining"]))
+        print(f"{tree} ({len(joined['sampling'])} first attempts): {describe_planning(joined)}")
+    print(f"sampling + refining, ratio of the medians: {first[here] / first[against]:.2f}")
+
+
+def describe_planning(ms: dict[str, list[float]]) -> str:
+    first = np.add(ms["sampling"], ms["refining"])
+    return (
+        f"sampling {np.median(ms['sampling']):.1f} ms, refining {np.median(ms['refining']):.1f} "
+        f"ms, ruckig + fcl {np.median(ms['checking']):.1f} ms (medians); sampling + refining "
+        f"{np.median(first):.1f} ms median (target ≤ 10 ms), p99 {np.percentile(first, 99):.1f} ms"
     )
 
 
@@ -199,9 +236,25 @@ def main() -> None:
     parser.add_argument(
         "--latencies-only", action="store_true", help="print (1)'s latencies as JSON and stop"
     )
+    parser.add_argument(
+        "--planning-only",
+        action="store_true",
+        help="print the planner's share (sampling, refining, checking; ms) as JSON and stop; with "
+        "--against, measure only that, in alternating rounds on both trees",
+    )
     args = parser.parse_args()
+    from gpn_hil.hil.planner_daemon import build_parser as planner_parser
+
+    model = args.model or planner_parser().get_default("model")
+    picks = targets(args.requests, 1)
     if args.latencies_only:
         print(json.dumps(request_latency(args.requests, args.model).tolist()))
+        return
+    if args.planning_only and not args.against:
+        print(json.dumps(planning_times(picks, model)))
+        return
+    if args.planning_only:
+        compare_planning(args.against.resolve(), args.rounds, args.requests, model)
         return
     here = Path(__file__).resolve().parents[1]
     mine: list[np.ndarray] = []
@@ -226,11 +279,13 @@ def main() -> None:
             f"  {args.against} ({len(other)} requests, alternating rounds): {describe(other)}; "
             f"ratio p50 {ratio[0]:.2f}, p99 {ratio[1]:.2f} (target p99 ≤ 0.5)"
         )
-    from gpn_hil.hil.planner_daemon import build_parser as planner_parser
-
-    model = args.model or planner_parser().get_default("model")
     print(f"this tree's planner model: {model}")
-    planning_share(targets(args.requests, 1), float(np.percentile(latency, 50)), model)
+    ms = planning_times(picks, model)
+    share = np.median(np.add(ms["sampling"], ms["refining"])) / np.percentile(latency, 50)
+    print(
+        f"planning ({len(ms['sampling'])} first attempts, this process, the daemon's planner): "
+        f"{describe_planning(ms)}, {100 * share:.0f} % of request → first trajectory p50"
+    )
     gaps, delays = realtime_session(args.throws, args.model)
     gaps_ms = gaps * 1e3
     print(

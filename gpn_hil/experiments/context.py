@@ -30,7 +30,7 @@ from gpn_hil.learning.episodes import save_npz
 from gpn_hil.learning.generative import load_sampler
 from gpn_hil.learning.generative.base import LandingArea, PolicySampler
 from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_cells, robot_keep_out
-from gpn_hil.planning import planner, refine
+from gpn_hil.planning import planner, refine, refine_kernels
 from gpn_hil.robot import geometry
 from gpn_hil.robot.baxter import BaxterModel
 
@@ -139,14 +139,15 @@ class Context:
                 ("flow", self.flow),
             )
         }
-        # What a refined method's results depend on beyond the inputs: the code of the refiner,
-        # of the geometry module its body proxies are built with, of the sampler that refines
-        # the GPN's draws and of the planner that refines for the live retry loop, so that a
-        # change to any of them is recomputed (the robot's URDF is the emulator's too).
+        # What a refined method's results depend on beyond the inputs: the code of the refiner
+        # and its compiled kernels, of the geometry module its body proxies are built with, of
+        # the sampler that refines the GPN's draws and of the planner that refines for the live
+        # retry loop, so that a change to any of them is recomputed (the robot's URDF is the
+        # emulator's too).
         self.refiner_digest = hashlib.sha256(
             b"".join(
                 Path(str(module.__file__)).read_bytes()
-                for module in (refine, geometry, refined_sampler, planner)
+                for module in (refine, refine_kernels, geometry, refined_sampler, planner)
             )
         ).hexdigest()[:16]
         self.occlusion_area = self._occlusion_area()

@@ -71,14 +71,17 @@ asked for.
 These are proxies that only steer: python-fcl on ruckig's retimed trajectory stays the check
 (`gpn_hil.planning.planner.CandidatePlanner`).
 
-Jacobians are analytic, from one numpy forward-kinematics pass (the chain of
+Jacobians are analytic, from one forward-kinematics pass (the chain of
 `ArmKinematics.joint_steps`): dp/dθ_j = a_j × (p − o_j) = c_j; v = Σ_i θ̇_i c_i, so
 dv/dθ̇_j = c_j and dv/dθ_j = a_j × Σ_{i>j} θ̇_i c_i + (Σ_{i≤j} θ̇_i a_i) × c_j; then the
 closed-form flight. They agree with torch autograd in float64 to 3e-15. For 64 candidates
-(`benchmarks/refine_speed.py`, 2 busy cores) this took 0.43 ms median, against 3.9 ms for
-forward differences on the numpy model (16 × 64 policies in one call), 4.3–4.8 ms for torch
-autograd (float32, float64) and 8.5 / 37 ms for torch.func vmap of jacrev / jacfwd: each
-Gauss–Newton step needs one, so the method sets the cost of refining.
+(`benchmarks/refine_speed.py`, 2 busy cores) the numpy form took 0.43 ms median, against
+3.9 ms for forward differences on the numpy model (16 × 64 policies in one call), 4.3–4.8 ms
+for torch autograd (float32, float64) and 8.5 / 37 ms for torch.func vmap of jacrev / jacfwd:
+each Gauss–Newton step needs one, so the method sets the cost of refining. Most of those
+0.43 ms was numpy's dispatch of some sixty small operations, whatever the number of
+candidates, so the chain, the landing step and the range check run compiled
+(`gpn_hil.planning.refine_kernels`).
 """
 
 from __future__ import annotations
@@ -89,6 +92,7 @@ import numpy as np
 
 from gpn_hil.motion.collision import BALL
 from gpn_hil.motion.obstacles import BoxObstacle
+from gpn_hil.planning.refine_kernels import landing_steps, range_shortfalls, release_chain
 from gpn_hil.robot.baxter import TOOL_LINK, BaxterModel
 from gpn_hil.robot.geometry import fold_limits, robot_geometry, supporting_planes
 from gpn_hil.robot.kinematics import ArmKinematics
@@ -501,8 +505,7 @@ class CandidateRefiner:
         self.clearance_iterations, self.clearance_step = clearance_iterations, clearance_step
         # The chain of `ArmKinematics.joint_steps` with each joint's Rodrigues terms folded into
         # constants, as `gpn_hil.throw.torch_model` does: T_i Rot(a_i, q) = F_i + sin q F_i K_i
-        # + (1 − cos q) F_i K_i², one batched 3×3 product per joint (0.14 ms for 64 policies,
-        # against 0.22 ms for `ArmKinematics.forward`).
+        # + (1 − cos q) F_i K_i², one 3×3 product per joint (`refine_kernels.release_chain`).
         kinematics = ArmKinematics(model)
         fixed = [step[:3, :3] for step, _ in kinematics.joint_steps]
         skews = [_skew(axis) for _, axis in kinematics.joint_steps]
@@ -566,24 +569,16 @@ class CandidateRefiner:
     def _evaluate(self, policies: np.ndarray) -> _State:
         """Release state, landing and their analytic derivatives for (n, 15) policies."""
         n = len(policies)
-        q, qd = policies[:, POSITIONS], policies[:, VELOCITIES]
-        sine, versine = np.sin(q)[..., None, None], (1.0 - np.cos(q))[..., None, None]
-        steps = self._fixed + sine * self._sines + versine * self._versines  # (n, 7, 3, 3)
-        origins, axes = np.empty((n, 7, 3)), np.empty((n, 7, 3))  # joints in the world, m
-        # Before joint 0 the moving frame is the world's; R, p: the current moving frame.
-        p, R = np.broadcast_to(self._translations[0], (n, 3)), steps[:, 0]
-        origins[:, 0], axes[:, 0] = p, self._axes[0]
-        for i in range(1, 7):
-            p = p + R @ self._translations[i]
-            origins[:, i], axes[:, i] = p, R @ self._axes[i]
-            R = R @ steps[:, i]
-        position = p + R @ self._ball_in_last
-        columns = _cross(axes, position[:, None, :] - origins)  # (n, 7, 3): dp/dθ_j
-        weighted = columns * qd[:, :, None]
-        velocity = weighted.sum(axis=1)
-        after = velocity[:, None, :] - np.cumsum(weighted, axis=1)  # Σ_{i>j} θ̇_i c_i
-        upto = np.cumsum(axes * qd[:, :, None], axis=1)  # Σ_{i≤j} θ̇_i a_i
-        dv_dq = _cross(axes, after) + _cross(upto, columns)  # (n, 7, 3)
+        position, velocity, columns, dv_dq = release_chain(
+            np.ascontiguousarray(policies[:, POSITIONS]),
+            np.ascontiguousarray(policies[:, VELOCITIES]),
+            self._fixed,
+            self._sines,
+            self._versines,
+            self._translations,
+            self._axes,
+            self._ball_in_last,
+        )
         landing, flight = flight_to_floor(position, velocity, self.ball_radius, self.gravity)
         # t = (v_z + root) / g with root = √(v_z² + 2 g h), so dt = (dp_z + t dv_z) / root.
         root = np.maximum(self.gravity * flight - velocity[:, 2], _MIN_ROOT)
@@ -624,25 +619,20 @@ class CandidateRefiner:
         return step * np.minimum(1.0, cap / np.maximum(norm, 1e-300))[:, None]
 
     def _landing_step(self, policies: np.ndarray, state: _State, target: np.ndarray) -> np.ndarray:
-        """Policies after one damped least-norm step toward `target`, (n, 15)."""
-        scaled = state.jacobian * self.width  # (n, 2, 15): per box width
-        residual = (target - state.landing)[..., None]  # (n, 2, 1)
-        free = np.ones(policies.shape, dtype=bool)
-        for _ in range(2):
-            jac = scaled * free[:, None, :]
-            normal = jac @ np.swapaxes(jac, 1, 2)  # (n, 2, 2)
-            scale = np.trace(normal, axis1=1, axis2=2) / 2
-            normal += (self.damping * scale + 1e-300)[:, None, None] * np.eye(2)
-            step = self._capped(
-                (np.swapaxes(jac, 1, 2) @ np.linalg.solve(normal, residual))[..., 0], self.max_step
-            )
-            # A component at a limit that the step pushes beyond it is frozen and the step taken
-            # again without it, so that the clip does not eat part of the step.
-            held = self._held(policies, step)
-            if not (held & free).any():
-                break
-            free &= ~held
-        return np.clip(policies + step * self.width, self.lower, self.upper)
+        """Policies after one damped least-norm step toward `target`, (n, 15): a component at a
+        limit that the step pushes beyond it is frozen and the step taken again without it, so
+        that the clip does not eat part of the step (`landing_steps`)."""
+        return landing_steps(
+            policies,
+            state.jacobian,
+            state.landing,
+            target,
+            self.width,
+            self.lower,
+            self.upper,
+            self.damping,
+            self.max_step,
+        )
 
     def _held(self, policies: np.ndarray, step: np.ndarray) -> np.ndarray:
         """(n, 15) components at a limit that `step` pushes beyond it."""
@@ -714,7 +704,9 @@ class CandidateRefiner:
 
     # -- the joint range ---------------------------------------------------------------------
 
-    def _own_stop(self, velocities: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def jerk_limited_stop(
+        self, velocities: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each joint's jerk-limited stop from (θ̇_T, θ̈ = 0), all (n, 7): its duration T, s
         (|v|/a + a/j, or 2√(|v|/j) where it never reaches full deceleration); d(½ T v)/dv, the
         derivative of the distance it covers (|v|/a + a/2j, or 1.5√(|v|/j)); and dT/dv (sign(v)
@@ -741,56 +733,19 @@ class CandidateRefiner:
             (n,) the smallest slack, rad (negative: out of range), and, when `gradients`, the
             shortfalls below `range_margin` (else none).
         """
-        theta, rate, t_T = (
-            policies[:, POSITIONS],
-            policies[:, VELOCITIES],
-            policies[:, RELEASE_TIME],
+        own_stop, run_up_rate, stop_slope = self.jerk_limited_stop(policies[:, VELOCITIES])
+        slack, row, deficit, gradient = range_shortfalls(
+            np.ascontiguousarray(policies),
+            self._start,
+            own_stop,
+            run_up_rate,
+            stop_slope,
+            self._fold_lower,
+            self._fold_upper,
+            self.range_margin,
+            gradients,
         )
-        lead_rate = t_T[:, None] * rate
-        travel = theta - self._start
-        # dθ/ds = 6s(1 − s) Δ + (3s² − 2s) t_T θ̇_T vanishes inside (0, 1) at most once.
-        denominator = 3 * lead_rate - 6 * travel
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = (2 * lead_rate - 6 * travel) / denominator
-        inside = np.isfinite(s) & (s > 0) & (s < 1)
-        s = np.where(inside, s, 1.0)
-        blend, lead = 3 * s**2 - 2 * s**3, s**3 - s**2
-        # Without an interior extremum the cubic's extremes are θ_0 and θ_T, both in range.
-        extremum = np.where(inside, self._start + blend * travel + lead * lead_rate, self._start)
-        own_stop, run_up_rate, stop_slope = self._own_stop(rate)
-        run_up = theta - 0.5 * own_stop * rate
-        # The follow-through stops every joint together, in the slowest joint's time.
-        slowest = own_stop.argmax(axis=1)  # (n,)
-        half_stop = 0.5 * own_stop.max(axis=1, keepdims=True)
-        end = theta + half_stop * rate
-        values = np.stack([run_up, extremum, end])  # (3, n, 7)
-        lower, upper = self._fold_lower, self._fold_upper
-        room = np.stack([values - lower, upper - values], axis=1)  # (3, 2 sides, n, 7)
-        slack = room.min(axis=(0, 1, 3))
-        if not gradients:
-            return slack, _Residuals.none()
-        # d/dθ_T, d/dθ̇_T and d/dt_T of each (n, 7) quantity (at an extremum, dθ/ds = 0). Each
-        # end also moves with the slowest joint's speed, through its stop time: ½ θ̇_i dT/dθ̇_k.
-        ones, zeros = np.ones_like(theta), np.zeros_like(theta)
-        d_theta = np.stack([ones, np.where(inside, blend, 0.0), ones])  # no extremum: θ_0 fixed
-        d_rate = np.stack(
-            [-run_up_rate, lead * t_T[:, None], np.broadcast_to(half_stop, theta.shape)]
-        )
-        d_time = np.stack([zeros, lead * rate, zeros])
-        end_through_slowest = 0.5 * rate * np.take_along_axis(stop_slope, slowest[:, None], 1)
-        which, side, row, joint = np.nonzero(room < self.range_margin)
-        sign = 1.0 - 2.0 * side  # the upper side's room shrinks as the value grows
-        gradient = np.zeros((len(row), POLICY_DIM))
-        rows = np.arange(len(row))
-        gradient[rows, joint] = sign * d_theta[which, row, joint]
-        gradient[rows, 7 + joint] = sign * d_rate[which, row, joint]
-        gradient[:, RELEASE_TIME] = sign * d_time[which, row, joint]
-        ends = which == 2
-        gradient[rows[ends], 7 + slowest[row[ends]]] += (
-            sign[ends] * end_through_slowest[row[ends], joint[ends]]
-        )
-        deficit = self.range_margin - room[which, side, row, joint]
-        return slack, _Residuals(row, deficit, gradient)
+        return slack, _Residuals(row, deficit, gradient) if gradients else _Residuals.none()
 
     # -- obstacles ---------------------------------------------------------------------------
 
@@ -981,7 +936,7 @@ class CandidateRefiner:
         n = len(policies)
         theta, rate = policies[:, POSITIONS], policies[:, VELOCITIES]
         t_T = policies[:, RELEASE_TIME]
-        own_stop, run_up_rate, _ = self._own_stop(rate)
+        own_stop, run_up_rate, _ = self.jerk_limited_stop(rate)
         # Each place is θ_0 + A (θ_T − θ_0) + B θ̇_T per joint, D its derivative by θ̇_T and
         # C θ̇_T by t_T. The run-up (ruckig's approach starts about ½ T_i θ̇_T back from θ_T,
         # T_i each joint's stop time; halfway there too) is where its path leaves the cubic's.
