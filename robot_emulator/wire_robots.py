@@ -69,7 +69,7 @@ import numpy as np
 from gpn_hil.interface import messages, ros1
 from gpn_hil.interface.arm import joint_state_msg
 from gpn_hil.interface.bus import add_endpoint_arguments, open_session
-from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
+from gpn_hil.interface.lifecycle import configure_logging, freeze_startup_heap, stop_on_signals
 from gpn_hil.interface.messages import MessageError
 from gpn_hil.motion.trajectory import JointTrajectory
 from gpn_hil.robot.baxter import BaxterModel, source_urdf_path
@@ -690,6 +690,7 @@ def main(argv: list[str] | None = None) -> int:
             options["position_targets"] = args.position_targets
         robot = WIRE_ROBOTS[args.robot](session, reality_gap=gap, **options)
         log_gap(logger, gap, robot.emulator.gap)
+        freeze_startup_heap()
         print(f"emulated {args.robot}: ready", flush=True)
         try:
             robot.serve(stop)

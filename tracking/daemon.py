@@ -50,7 +50,7 @@ from gpn_hil.interface.bus import (
     declare_publisher,
     open_session,
 )
-from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
+from gpn_hil.interface.lifecycle import configure_logging, freeze_startup_heap, stop_on_signals
 
 if TYPE_CHECKING:
     from gpn_hil.interface.landing import LandingEvent
@@ -410,6 +410,7 @@ def main(argv: list[str] | None = None) -> int:
         except (ConnectionError, OSError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 1
+        freeze_startup_heap()
         print("gpn-hil-tracker: ready", flush=True)
         try:
             while not stop.is_set():

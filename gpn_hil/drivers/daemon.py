@@ -20,7 +20,7 @@ import sys
 from gpn_hil.drivers import BACKENDS, create_driver
 from gpn_hil.interface.arm import SafetySettings
 from gpn_hil.interface.bus import DAEMON_LEASE_S, add_endpoint_arguments, open_session
-from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
+from gpn_hil.interface.lifecycle import configure_logging, freeze_startup_heap, stop_on_signals
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             driver.close()
             return 1
         server = DriverServer(driver, session, settings)
+        freeze_startup_heap()
         print(f"gpn-hil-driver ({driver.backend}): ready", flush=True)
         try:
             server.serve(stop)

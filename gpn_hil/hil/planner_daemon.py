@@ -65,7 +65,7 @@ from gpn_hil.interface.bus import (
     open_session,
 )
 from gpn_hil.interface.landing import LandingEvent, LandingOutcome, landing_from_msg
-from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
+from gpn_hil.interface.lifecycle import configure_logging, freeze_startup_heap, stop_on_signals
 from gpn_hil.interface.requests import (
     Attempt,
     AttemptOutcome,
@@ -554,6 +554,7 @@ def main(argv: list[str] | None = None) -> int:
             home_when_away=args.home_when_away,
         )
         daemon.warm_up()
+        freeze_startup_heap()
         print(f"gpn-hil-planner ({sampler.meta['model']}): ready", flush=True)
         while not stop.is_set():
             try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 import signal
 import threading
@@ -22,3 +23,18 @@ def stop_on_signals() -> threading.Event:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     return stop
+
+
+def freeze_startup_heap() -> None:
+    """Collect once, then leave everything alive out of later collections (`gc.freeze`): call
+    it when a daemon is ready to serve.
+
+    What a daemon imports and builds at start (torch, numba, pybullet, the robot model) lives as
+    long as the process, yet every full collection walked it: about 0.2 million objects in the
+    planner, 80-100 ms each time, which set its request → first trajectory p99 (one request in
+    60 took 120-170 ms where the rest took under 65; none did once frozen:
+    `python benchmarks/hil_latency.py --latencies-only`). Objects made later are collected as
+    before.
+    """
+    gc.collect()
+    gc.freeze()
