@@ -21,7 +21,7 @@ script run with TREE first on the path), so both see the same machine load, and 
 their p50 and p99 is printed (issue #15's target: p99 ≤ 0.5× the landed code's).
 
     python benchmarks/hil_latency.py [--requests 40] [--throws 8] [--against TREE --rounds 2]
-        [--model CHECKPOINT]
+        [--model CHECKPOINT] [--planning-only]
 """
 
 from __future__ import annotations
@@ -243,13 +243,13 @@ def main() -> None:
         "--against, measure only that, in alternating rounds on both trees",
     )
     args = parser.parse_args()
+    if args.latencies_only:  # this process times the requests: it loads no planner
+        print(json.dumps(request_latency(args.requests, args.model).tolist()))
+        return
     from gpn_hil.hil.planner_daemon import build_parser as planner_parser
 
     model = args.model or planner_parser().get_default("model")
     picks = targets(args.requests, 1)
-    if args.latencies_only:
-        print(json.dumps(request_latency(args.requests, args.model).tolist()))
-        return
     if args.planning_only and not args.against:
         print(json.dumps(planning_times(picks, model)))
         return

@@ -37,6 +37,7 @@ import queue
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -81,9 +82,15 @@ class TrackerDaemon:
     Args:
         session: an open zenoh session.
         args: the parsed command line.
+        clock: the monotonic clock, s, that a source's silence is measured by.
     """
 
-    def __init__(self, session: zenoh.Session, args: argparse.Namespace) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        args: argparse.Namespace,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         from gpn_hil.motion.obstacles import ObstacleMap
         from gpn_hil.robot.baxter import BaxterModel
         from tracking.landing import LandingSettings
@@ -92,6 +99,7 @@ class TrackerDaemon:
 
         self.args = args
         self.session = session
+        self._clock = clock
         self.errors: Counter[str] = Counter()
         self.inbox: queue.Queue = queue.Queue()
         model = BaxterModel()
@@ -156,7 +164,7 @@ class TrackerDaemon:
         )
         self.status_out = declare_publisher(session, messages.TRACKER_STATUS_KEY)
         self._last_status = 0.0
-        self._last_frame_wall = time.monotonic()
+        self._last_frame_wall = self._clock()
         self._truth_at_rest = False  # the last ground truth showed the ball at rest
 
     def _count(self, reason: str, detail: str) -> None:
@@ -271,7 +279,7 @@ class TrackerDaemon:
         if ball is None or np.isfinite(ball.position).all():
             self.frames_out.put(messages.encode(frame_to_msg(frame)))
             self.frames_published += 1
-        self._last_frame_wall = time.monotonic()
+        self._last_frame_wall = self._clock()
         for event in map(self._attributed, events):
             publisher = self.landing_out if event.final else self.forecast_out
             publisher.put(messages.encode(landing_to_msg(event)))
@@ -291,29 +299,31 @@ class TrackerDaemon:
         # The source is silent only while nothing waits for us: a tracker that was itself
         # descheduled finds the frames of that time queued, so the silence it counts ends when
         # it last looked, not when it got the CPU back.
-        looked = time.monotonic()
-        if not self._receive():
-            self._check_silence(looked - self._last_frame_wall)
+        looked, last_frame = self._clock(), self._last_frame_wall
+        self._receive()
+        # No frame came of it (nothing waited, obstacles, or ground truth that was refused or
+        # filmed nothing): the source may be silent.
+        if self._last_frame_wall == last_frame:
+            self._check_silence(looked - last_frame)
         if time.monotonic() - self._last_status >= 1.0:
             self._last_status = time.monotonic()
             self.status_out.put(json.dumps(self.status()).encode())
 
-    def _receive(self) -> bool:
-        """Handle the next input, waiting up to ~0.1 s for one; whether it was ball data."""
+    def _receive(self) -> None:
+        """Handle the next input, waiting up to 0.05 s for one (a NatNet source: ~0.1 s)."""
         if self.natnet_client is not None:
             frame = self.natnet_client.receive()
             if frame is not None:
                 self.handle_frame(frame)
-            return frame is not None
+            return
         try:
             kind, sample = self.inbox.get(timeout=0.05)
         except queue.Empty:
-            return False
+            return
         if kind == "obstacles":
             self.on_obstacles(sample.payload.to_bytes())
-            return False
-        self.on_truth(sample.payload.to_bytes())
-        return True
+        else:
+            self.on_truth(sample.payload.to_bytes())
 
     def _check_silence(self, silent: float) -> None:
         """The "not observed" event of a throw whose source has been `silent` s since its last
@@ -324,7 +334,7 @@ class TrackerDaemon:
         emulator_behind = self.mocap is not None and not self._truth_at_rest
         if emulator_behind and silent < GROUND_TRUTH_STALL_S:
             silent = 0.0
-        event = self.tracker.check_timeout(last_time + max(0.0, silent))
+        event = self.tracker.check_timeout(last_time + silent)
         if event is not None:
             from gpn_hil.interface.landing import landing_to_msg
 

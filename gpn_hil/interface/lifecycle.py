@@ -30,11 +30,11 @@ def freeze_startup_heap() -> None:
     it when a daemon is ready to serve.
 
     What a daemon imports and builds at start (torch, numba, pybullet, the robot model) lives as
-    long as the process, yet every full collection walked it: about 0.2 million objects in the
-    planner, 80-100 ms each time, which set its request → first trajectory p99 (one request in
-    60 took 120-170 ms where the rest took under 65; none did once frozen:
-    `python benchmarks/hil_latency.py --latencies-only`). Objects made later are collected as
-    before.
+    long as the process, yet every full collection walked it: about 0.26 million objects in the
+    planner, 100 ms each time (80 ms before numba). That set its request → first trajectory
+    p99: one request in 60 took 120-170 ms where the rest took under 65, and none did once
+    frozen (`python benchmarks/hil_latency.py --latencies-only`). Objects made later are
+    collected as before.
     """
     gc.collect()
     gc.freeze()

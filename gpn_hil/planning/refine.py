@@ -745,7 +745,7 @@ class CandidateRefiner:
             self.range_margin,
             gradients,
         )
-        return slack, _Residuals(row, deficit, gradient) if gradients else _Residuals.none()
+        return slack, (_Residuals(row, deficit, gradient) if gradients else _Residuals.none())
 
     # -- obstacles ---------------------------------------------------------------------------
 

@@ -1,5 +1,6 @@
 """The refiner's inner loops, compiled with numba: the arm's chain to the ball at release with
-its derivatives, and the damped least-norm landing step.
+its derivatives, the damped least-norm landing step, and the joint-range check with its
+shortfalls.
 
 `CandidateRefiner` evaluates the ball's release position and velocity of n policies and their
 derivatives by the joint angles and rates for every Gauss–Newton step. In numpy that is some
@@ -9,16 +10,20 @@ evaluating 6–9 times. Compiled as one loop over the policies it takes 38 and 1
 step (a 2 × 2 solve per policy, the cap and the frozen components) likewise: 0.25 ms for 64 in
 numpy. The constants are the refiner's (the chain of `ArmKinematics.joint_steps` with each
 joint's Rodrigues terms folded in), so there is no second copy of the robot here, only the
-arithmetic; `tests/planning/test_refine.py` holds both to the numpy forms they replace.
+arithmetic; `tests/planning/test_refine_kernels.py` holds each kernel to the numpy form it
+replaced.
 
 The first call in a process compiles a kernel (about 3 s), or loads it from numba's cache
-beside this file (`cache=True`; about 0.4 s).
+(`cache=True`: beside this file where that is writable, else in the user's cache directory;
+about 0.4 s).
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+
+from gpn_hil.throw.policy import POLICY_DIM, RELEASE_TIME
 
 
 @numba.njit(cache=True)
@@ -170,8 +175,11 @@ def landing_steps(
             n00 += ridge
             n11 += ridge
             determinant = n00 * n11 - n01 * n01
-            y0 = (n11 * r0 - n01 * r1) / determinant
-            y1 = (n00 * r1 - n01 * r0) / determinant
+            if determinant > 0.0:
+                y0 = (n11 * r0 - n01 * r1) / determinant
+                y1 = (n00 * r1 - n01 * r0) / determinant
+            else:  # every free column is zero (the rest held at the box): no step
+                y0 = y1 = 0.0
             norm = 0.0
             for c in range(dim):
                 step[c] = scaled[0, c] * y0 + scaled[1, c] * y1
@@ -227,7 +235,7 @@ def range_shortfalls(
     slowest = np.empty(n, dtype=np.int64)
     slack = np.empty(n)
     for k in range(n):
-        t_T = policies[k, 14]
+        t_T = policies[k, RELEASE_TIME]
         slowest[k] = np.argmax(own_stop[k])
         half_stop = 0.5 * own_stop[k, slowest[k]]
         smallest = np.inf
@@ -267,7 +275,7 @@ def range_shortfalls(
                             count += 1
     row = np.empty(count, dtype=np.int64)
     deficit = np.empty(count)
-    gradient = np.zeros((count, 15))
+    gradient = np.zeros((count, POLICY_DIM))
     if not gradients:
         return slack, row, deficit, gradient
     r = 0
@@ -281,7 +289,7 @@ def range_shortfalls(
                     row[r], deficit[r] = k, margin - room[place, side, k, j]
                     gradient[r, j] = sign * d_theta[place, k, j]
                     gradient[r, 7 + j] = sign * d_rate[place, k, j]
-                    gradient[r, 14] = sign * d_time[place, k, j]
+                    gradient[r, RELEASE_TIME] = sign * d_time[place, k, j]
                     if place == 2:
                         # The end moves with the slowest joint's speed through its stop time.
                         end_through_slowest = 0.5 * policies[k, 7 + j] * stop_slope[k, slowest[k]]

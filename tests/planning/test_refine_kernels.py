@@ -1,7 +1,7 @@
-"""The refiner's numba kernels for the landing step and the joint range against the numpy forms
-they replaced (kept here as the reference), on repertoire policies and on the cases their
-branches are for: components at the box's limits, joints at rest. The third kernel, the chain,
-is held to torch autograd and the numpy forward model by `test_refine.py`."""
+"""The refiner's numba kernels: the landing step and the joint range against the numpy forms they
+replaced (kept here as the reference), on repertoire policies and on the cases their branches
+are for (components at the box's limits, joints at rest, a Jacobian with no free column); the
+chain against the numpy forward model's release state and its finite differences."""
 
 from __future__ import annotations
 
@@ -10,8 +10,10 @@ import pytest
 
 from gpn_hil import shipped
 from gpn_hil.planning.refine import CandidateRefiner
-from gpn_hil.planning.refine_kernels import landing_steps, range_shortfalls
+from gpn_hil.planning.refine_kernels import landing_steps, range_shortfalls, release_chain
 from gpn_hil.robot.geometry import fold_limits
+from gpn_hil.robot.kinematics import ArmKinematics
+from gpn_hil.throw.forward_model import ForwardModel
 from gpn_hil.throw.policy import POSITIONS, RELEASE_TIME, VELOCITIES
 
 
@@ -54,7 +56,8 @@ def numpy_landing_step(refiner, policies, jacobian, landing, target):
         if not (held & free).any():
             break
         free &= ~held
-    return np.clip(policies + step * refiner.width, refiner.lower, refiner.upper)
+    stepped = np.clip(policies + step * refiner.width, refiner.lower, refiner.upper)
+    return stepped, not free.all()
 
 
 def numpy_range(refiner, start, lower, upper, policies, own_stop, run_up_rate, stop_slope):
@@ -96,7 +99,8 @@ def numpy_range(refiner, start, lower, upper, policies, own_stop, run_up_rate, s
 def test_the_landing_step_is_the_numpy_step(refiner, policies, target) -> None:
     landing, jacobian = refiner.landing_jacobian(policies)
     target = np.asarray(target, float)
-    expected = numpy_landing_step(refiner, policies, jacobian, landing, target)
+    expected, froze = numpy_landing_step(refiner, policies, jacobian, landing, target)
+    assert froze  # the step taken again without the components it held
     got = landing_steps(
         policies,
         jacobian,
@@ -136,3 +140,61 @@ def test_a_policy_with_a_nan_is_not_in_range(refiner, policies) -> None:
     broken[1, 3] = np.nan
     refinement = refiner.refine(broken, np.array([1.0, -0.5]))
     assert not refinement.in_range[1]
+
+
+def test_a_step_with_no_free_column_is_no_step(refiner, policies) -> None:
+    """The landing moves with one component only, which sits at its upper limit and the step
+    would push beyond: held, nothing is left to move (the 2 × 2 system is singular)."""
+    policy = policies[:1].copy()
+    policy[0, 3] = refiner.upper[3]
+    jacobian = np.zeros((1, 2, 15))
+    jacobian[0, 0, 3] = 1.0
+    landing, target = np.zeros((1, 2)), np.array([0.5, 0.0])
+    expected, froze = numpy_landing_step(refiner, policy, jacobian, landing, target)
+    got = landing_steps(
+        policy,
+        jacobian,
+        landing,
+        target,
+        refiner.width,
+        refiner.lower,
+        refiner.upper,
+        refiner.damping,
+        refiner.max_step,
+    )
+    assert froze
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(got, policy)
+
+
+def test_the_release_chain_is_the_forward_models(model, policies) -> None:
+    """Position and velocity as the numpy forward model's release state; their derivatives by
+    θ as its central differences."""
+    kinematics = ArmKinematics(model)
+    fixed = np.array([step[:3, :3] for step, _ in kinematics.joint_steps])
+    # Rows e_i × a: the matrix K with K v = a × v.
+    skews = [np.cross(np.eye(3), axis) for _, axis in kinematics.joint_steps]
+    ball = np.asarray(model.config.ball.offset_in_gripper, float)
+    tool = kinematics.tool_offset
+    position, velocity, columns, dv_dq = release_chain(
+        np.ascontiguousarray(policies[:, POSITIONS]),
+        np.ascontiguousarray(policies[:, VELOCITIES]),
+        fixed,
+        np.array([f @ k for f, k in zip(fixed, skews, strict=True)]),
+        np.array([f @ k @ k for f, k in zip(fixed, skews, strict=True)]),
+        np.array([step[:3, 3] for step, _ in kinematics.joint_steps]),
+        np.array([step[:3, :3] @ axis for step, axis in kinematics.joint_steps]),
+        tool[:3, :3] @ ball + tool[:3, 3],
+    )
+    forward = ForwardModel(model)
+    expected_position, expected_velocity = forward.release_state(policies)
+    np.testing.assert_allclose(position, expected_position, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(velocity, expected_velocity, rtol=0, atol=1e-12)
+    h = 1e-6
+    for joint in range(7):
+        up, down = policies.copy(), policies.copy()
+        up[:, joint] += h
+        down[:, joint] -= h
+        (p_up, v_up), (p_down, v_down) = forward.release_state(up), forward.release_state(down)
+        np.testing.assert_allclose(columns[:, joint], (p_up - p_down) / (2 * h), atol=1e-8)
+        np.testing.assert_allclose(dv_dq[:, joint], (v_up - v_down) / (2 * h), atol=1e-7)
