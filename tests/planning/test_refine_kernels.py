@@ -60,6 +60,21 @@ def numpy_landing_step(refiner, policies, jacobian, landing, target):
     return stepped, not free.all()
 
 
+def kernel_step(refiner, policies, jacobian, landing, target):
+    """`landing_steps` with the refiner's box and settings."""
+    return landing_steps(
+        policies,
+        jacobian,
+        landing,
+        target,
+        refiner.width,
+        refiner.lower,
+        refiner.upper,
+        refiner.damping,
+        refiner.max_step,
+    )
+
+
 def numpy_range(refiner, start, lower, upper, policies, own_stop, run_up_rate, stop_slope):
     theta, rate, t_T = policies[:, POSITIONS], policies[:, VELOCITIES], policies[:, RELEASE_TIME]
     lead_rate = t_T[:, None] * rate
@@ -101,17 +116,7 @@ def test_the_landing_step_is_the_numpy_step(refiner, policies, target) -> None:
     target = np.asarray(target, float)
     expected, froze = numpy_landing_step(refiner, policies, jacobian, landing, target)
     assert froze  # the step taken again without the components it held
-    got = landing_steps(
-        policies,
-        jacobian,
-        landing,
-        target,
-        refiner.width,
-        refiner.lower,
-        refiner.upper,
-        refiner.damping,
-        refiner.max_step,
-    )
+    got = kernel_step(refiner, policies, jacobian, landing, target)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
     assert not np.allclose(got, policies)  # the steps move the candidates
 
@@ -151,17 +156,7 @@ def test_a_step_with_no_free_column_is_no_step(refiner, policies) -> None:
     jacobian[0, 0, 3] = 1.0
     landing, target = np.zeros((1, 2)), np.array([0.5, 0.0])
     expected, froze = numpy_landing_step(refiner, policy, jacobian, landing, target)
-    got = landing_steps(
-        policy,
-        jacobian,
-        landing,
-        target,
-        refiner.width,
-        refiner.lower,
-        refiner.upper,
-        refiner.damping,
-        refiner.max_step,
-    )
+    got = kernel_step(refiner, policy, jacobian, landing, target)
     assert froze
     np.testing.assert_array_equal(got, expected)
     np.testing.assert_array_equal(got, policy)

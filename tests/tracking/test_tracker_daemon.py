@@ -60,6 +60,15 @@ def _publish(session, truth: GroundTruth) -> None:
         time.sleep(0.002)
 
 
+def truth_publisher(session):
+    """A ground-truth publisher that blocks rather than drops, once the daemon subscribes."""
+    publisher = session.declare_publisher(
+        messages.GROUND_TRUTH_KEY, congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    assert wait_until_matched(publisher, timeout=30)
+    return publisher
+
+
 def test_landing_over_zenoh_survives_bad_input(model, floor_throws) -> None:
     from tracking.natnet import NatNetClient
 
@@ -135,10 +144,7 @@ def test_an_emulator_that_stalls_mid_flight_does_not_lose_the_ball(model, floor_
         open_session(connect=[endpoint]) as session,
     ):
         listener = Listener(session)
-        publisher = session.declare_publisher(
-            messages.GROUND_TRUTH_KEY, congestion_control=zenoh.CongestionControl.BLOCK
-        )
-        assert wait_until_matched(publisher, timeout=30)
+        publisher = truth_publisher(session)
         for msg in batches[:stall_at]:
             publisher.put(messages.encode(msg))
         # The stall: longer than the timeout by half of it, and known to have passed in the
@@ -165,10 +171,7 @@ def test_a_batch_stamped_a_day_ahead_does_not_blind_the_tracker(model, floor_thr
         open_session(connect=[endpoint]) as session,
     ):
         listener = Listener(session)
-        publisher = session.declare_publisher(
-            messages.GROUND_TRUTH_KEY, congestion_control=zenoh.CongestionControl.BLOCK
-        )
-        assert wait_until_matched(publisher, timeout=30)
+        publisher = truth_publisher(session)
         first = GroundTruth.from_throw(floor_throws[0], kinematics, throw_id=0, start_time=0.0)
         ahead = ground_truth_to_msgs(
             GroundTruth.from_throw(floor_throws[0], kinematics, throw_id=0, start_time=86400.0)
