@@ -165,6 +165,7 @@ class TrackerDaemon:
         self.status_out = declare_publisher(session, messages.TRACKER_STATUS_KEY)
         self._last_status = 0.0
         self._last_frame_wall = self._clock()
+        self._frames_handled = 0
         self._truth_at_rest = False  # the last ground truth showed the ball at rest
 
     def _count(self, reason: str, detail: str) -> None:
@@ -280,6 +281,7 @@ class TrackerDaemon:
             self.frames_out.put(messages.encode(frame_to_msg(frame)))
             self.frames_published += 1
         self._last_frame_wall = self._clock()
+        self._frames_handled += 1
         for event in map(self._attributed, events):
             publisher = self.landing_out if event.final else self.forecast_out
             publisher.put(messages.encode(landing_to_msg(event)))
@@ -299,12 +301,12 @@ class TrackerDaemon:
         # The source is silent only while nothing waits for us: a tracker that was itself
         # descheduled finds the frames of that time queued, so the silence it counts ends when
         # it last looked, not when it got the CPU back.
-        looked, last_frame = self._clock(), self._last_frame_wall
+        looked, handled = self._clock(), self._frames_handled
         self._receive()
         # No frame came of it (nothing waited, obstacles, or ground truth that was refused or
         # filmed nothing): the source may be silent.
-        if self._last_frame_wall == last_frame:
-            self._check_silence(looked - last_frame)
+        if self._frames_handled == handled:
+            self._check_silence(looked - self._last_frame_wall)
         if time.monotonic() - self._last_status >= 1.0:
             self._last_status = time.monotonic()
             self.status_out.put(json.dumps(self.status()).encode())
