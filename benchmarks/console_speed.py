@@ -19,7 +19,12 @@
    not), and with that browser at the lowest CPU priority (nice 19); the kinds alternate in
    blocks (each block starting at the next kind) so each sees the same machine, and each ratio
    comes with a bootstrap interval over the run's requests (which leaves out how runs differ,
-   and at p99 rests on the few slowest requests).
+   and at p99 rests on the few slowest requests). Each block is one stack that every kind's
+   requests go to, after 5 untimed ones (a fresh stack's first requests are its slowest), so
+   that what differs between kinds is the console, not the stack (`--stack-per-kind`: a fresh
+   stack per kind, as stops 33-34 measured); and the CPU time each process used per request,
+   the console's and the browser's included, is printed per kind (read from /proc: where the
+   milliseconds go).
 
     python benchmarks/console_speed.py [--requests 30] [--blocks 2] [--loads 5] [--pause 0]
     python benchmarks/console_speed.py --latency-only --kinds none console   # two kinds only
@@ -31,16 +36,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import threading
 import time
-from pathlib import Path
 
 import msgspec
 import numpy as np
 import viser
 import websockets.sync.client
 from hil_latency import request_latencies, targets  # this folder's: the same measurement
+from process_cpu import OWN, CpuMeter, renice  # this folder's
 from viser.extras import ViserUrdf
 from websockets.typing import Subprotocol
 
@@ -52,6 +56,18 @@ from gpn_hil.interface.bus import open_session
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.robot.config import RIGHT_ARM_JOINTS
 
+# Untimed requests a block's stack answers before its kinds are timed.
+WARM_UP_REQUESTS = 5
+# The CPU table's names for the processes (process_cpu labels: a module, or a program).
+SHORT_LABELS = {
+    "gpn_hil.interface.router": "router",
+    "gpn_hil.drivers.daemon": "driver",
+    "tracking.daemon": "tracker",
+    "gpn_hil.hil.planner_daemon": "planner",
+    "gpn_hil.console": "console",
+    "chromedriver": "browser",
+    OWN: "timing client",
+}
 # --kinds names: the stacks whose request latencies are compared, and the console's arguments
 # (None: no console). Each console runs at its default nice (10) but the "-nice0" kinds.
 KINDS = {
@@ -176,28 +192,6 @@ def remote_page(port: int, console: Daemon):
         reader.join(timeout=10)
 
 
-def lowest_priority(driver) -> None:
-    """Renice the browser's processes (chromedriver's descendants) to 19, every thread; the
-    page's renderer, started later by the browser process, inherits it."""
-    parents: dict[int, int] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            with contextlib.suppress(OSError, IndexError, ValueError):
-                # The fields after the parenthesised command: state, then the parent's pid.
-                parents[int(entry.name)] = int(
-                    (entry / "stat").read_text().rsplit(")", 1)[1].split()[1]
-                )
-    tree, grown = {driver.service.process.pid}, True
-    while grown:
-        below = {pid for pid, parent in parents.items() if parent in tree} - tree
-        tree |= below
-        grown = bool(below)
-    for pid in tree:  # each of its threads: Linux keeps a nice value per thread
-        for task in Path(f"/proc/{pid}/task").glob("*"):
-            with contextlib.suppress(OSError, ValueError):
-                os.setpriority(os.PRIO_PROCESS, int(task.name), 19)
-
-
 def follow_rate(endpoint: str, throws: int) -> dict[str, float]:
     with open_session(connect=[endpoint]) as session, Console(session, port=free_port()) as console:
         driver = headless.open_browser()
@@ -239,6 +233,12 @@ def main() -> None:
         "retries follow each other; an operator's next throw comes seconds later)",
     )
     parser.add_argument(
+        "--stack-per-kind",
+        action="store_true",
+        help="a fresh stack for each kind in each block (stops 33-34's design) instead of one "
+        "stack per block that every kind's requests share",
+    )
+    parser.add_argument(
         "--latency-only",
         action="store_true",
         help="only the latencies (then the benchmark also runs against an older tree, with "
@@ -249,33 +249,49 @@ def main() -> None:
     # The latencies first, before this process has hosted a console or a browser of its own.
     kinds = [KINDS[name][0] for name in args.kinds]
     latencies: dict[str, list[float]] = {kind: [] for kind in kinds}
+    cpu: dict[str, dict[str, float]] = {kind: {} for kind in kinds}  # label → s, all blocks
     received: dict[str, int] = {}
     for block in range(args.blocks):
         # Each block starts at the next kind, so no kind always runs first in its block.
         shift = block % len(args.kinds)
-        for name in args.kinds[shift:] + args.kinds[:shift]:
-            kind, console_args = KINDS[name]
-            with contextlib.ExitStack() as stack:
-                endpoint = stack.enter_context(local_stack(fast=True))
-                port = free_port()
-                console = None
-                if console_args is not None:
-                    arguments = ["--connect", endpoint, "--port", str(port), "-v", *console_args]
-                    console = stack.enter_context(running("gpn_hil.console", *arguments))
-                page = None
-                if name.startswith("remote-page"):
-                    assert console is not None
-                    page = stack.enter_context(remote_page(port, console))
-                elif name.endswith("browser"):
-                    driver = headless.open_browser()
-                    stack.callback(driver.quit)
-                    if name == "nice-browser":
-                        lowest_priority(driver)
-                    driver.get(f"http://127.0.0.1:{port}")
-                picks = targets(args.requests, 10 * block)
-                latencies[kind] += list(request_latencies(endpoint, picks, args.pause))
-                if page is not None:
-                    received[kind] = received.get(kind, 0) + page[0]
+        with contextlib.ExitStack() as block_stack:
+            shared = None
+            if not args.stack_per_kind:
+                shared = block_stack.enter_context(local_stack(fast=True))
+                # A fresh stack's first requests are its slowest (zenoh's first large puts,
+                # docs/stack.md): they are nobody's, so they are not timed.
+                request_latencies(shared, targets(WARM_UP_REQUESTS, 10 * block + 5))
+            for name in args.kinds[shift:] + args.kinds[:shift]:
+                kind, console_args = KINDS[name]
+                with contextlib.ExitStack() as stack:
+                    endpoint = shared or stack.enter_context(local_stack(fast=True))
+                    port = free_port()
+                    console = None
+                    if console_args is not None:
+                        arguments = ["--connect", endpoint, "--port", str(port), "-v"]
+                        console = stack.enter_context(
+                            running("gpn_hil.console", *arguments, *console_args)
+                        )
+                    page = None
+                    if name.startswith("remote-page"):
+                        assert console is not None
+                        page = stack.enter_context(remote_page(port, console))
+                    elif name.endswith("browser"):
+                        driver = headless.open_browser()
+                        stack.callback(driver.quit)
+                        if name == "nice-browser":
+                            # The page's renderer, started later, inherits it.
+                            renice(driver.service.process.pid, 19)
+                        driver.get(f"http://127.0.0.1:{port}")
+                    picks = targets(args.requests, 10 * block)
+                    meter = CpuMeter()
+                    meter.start()
+                    latencies[kind] += list(request_latencies(endpoint, picks, args.pause))
+                    for label, seconds in meter.used().items():
+                        label = SHORT_LABELS.get(label, label)
+                        cpu[kind][label] = cpu[kind].get(label, 0.0) + seconds
+                    if page is not None:
+                        received[kind] = received.get(kind, 0) + page[0]
     for kind, count in received.items():
         print(f"{kind}: the page received {count / 1e6:.1f} MB in all")
     for kind, values in latencies.items():
@@ -293,6 +309,13 @@ def main() -> None:
                 f"p{q} ratio, {kind} / {kinds[0]}: {ratio:.2f} (90 % bootstrap interval "
                 f"{low:.2f}–{high:.2f})"
             )
+    # request_latencies waits 1 s for its subscribers before the first request: that second's
+    # idle streams (joint states, statuses) are in the figures, alike for every kind.
+    print("CPU time per request, ms, by process:")
+    for kind, used in cpu.items():
+        count = len(latencies[kind])
+        parts = ", ".join(f"{label} {1e3 * s / count:.1f}" for label, s in sorted(used.items()))
+        print(f"  {kind}: {parts}; all {1e3 * sum(used.values()) / count:.1f}")
     if args.latency_only:
         return
 

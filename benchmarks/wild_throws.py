@@ -18,11 +18,13 @@ a late release, a wrong release velocity, or none of these (then the cause is el
 `--load busy` runs two busy loops (`python -c "while True: pass"`) beside the stack while it
 throws, as a 2-core host busy with other work has; `--load busy-nice` runs them at nice 19, so
 that every stack process comes before them: whether what goes wrong under load is the CPU the
-stack is denied. Each stack process's CPU use over the throws is printed too, as a share of one
-core (Linux: read from /proc).
+stack is denied. `--favour NAME` (root) puts one stack process alone ahead of the loops (nice
+−10): which process's CPU it is. Each stack process's CPU use over the throws is printed too, as
+a share of one core (Linux: read from /proc).
 
     python benchmarks/wild_throws.py [--column baxter+gap] [--throws 3] [--wild 0.3]
-        [--load none|busy|busy-nice] [--results report/results.json] [--json FILE]
+        [--load none|busy|busy-nice] [--favour wire_robot|driver|tracker|planner|router]
+        [--results report/results.json] [--json FILE]
     python benchmarks/wild_throws.py --summarise FILE   # a saved run's rows, printed again
 
 Real time: about 4 s a throw (75 throws: 5 min).
@@ -42,6 +44,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+from process_cpu import CpuMeter, labelled_descendants, renice  # this folder's
 from wire_landing_error import Recorder  # this folder's: the same recording
 
 from gpn_hil import shipped
@@ -54,34 +57,16 @@ from gpn_hil.interface.requests import AttemptOutcome
 from gpn_hil.interface.ros1 import baxter_keys
 
 STACK_MODULES = ("gpn_hil.", "robot_emulator.", "tracking.")
+# --favour: the stack process put ahead of the busy loops (nice FAVOURED_NICE; root only).
+FAVOURABLE = {
+    "wire_robot": "robot_emulator.wire_robots",
+    "driver": "gpn_hil.drivers.daemon",
+    "tracker": "tracking.daemon",
+    "planner": "gpn_hil.hil.planner_daemon",
+    "router": "gpn_hil.interface.router",
+}
+FAVOURED_NICE = -10
 LANDED = (str(AttemptOutcome.HIT), str(AttemptOutcome.MISS))
-
-
-def stack_processes() -> dict[int, str]:
-    """pid → module of this process's children that run a stack daemon (`python -m MODULE`)."""
-    found = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-        except (OSError, IndexError, ValueError):
-            continue  # gone meanwhile
-        if parent == os.getpid() and b"-m" in argv:
-            module = argv[argv.index(b"-m") + 1].decode()
-            if module.startswith(STACK_MODULES):
-                found[int(entry.name)] = module
-    return found
-
-
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU time the process `pid` has used, s (NaN once it is gone)."""
-    try:
-        fields = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return float("nan")
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 @contextlib.contextmanager
@@ -126,9 +111,25 @@ class CommandStream:
         self.subscriber.undeclare()
 
 
-def run(column: str, targets: np.ndarray, throws: int, load: str) -> list[dict]:
+def favour(module: str) -> None:
+    """Put the stack process running `module` (a child of this one) at nice `FAVOURED_NICE`,
+    every thread, so that on a busy host it alone comes before the busy loops."""
+    found = [pid for pid, label in labelled_descendants().items() if label == module]
+    if not found:
+        raise SystemExit(f"no stack process runs {module}")
+    try:
+        for pid in found:
+            renice(pid, FAVOURED_NICE)
+    except PermissionError:
+        raise SystemExit("--favour needs root (or CAP_SYS_NICE) for a negative nice") from None
+
+
+def run(
+    column: str, targets: np.ndarray, throws: int, load: str, favoured: str | None = None
+) -> list[dict]:
     """One row per throw: target index, seed, error, outcome (and reason), lateness, velocity
-    error, command gaps; prints the stack processes' CPU use."""
+    error, command gaps; prints the stack processes' CPU use. `favoured`: a `FAVOURABLE` name,
+    the one stack process put ahead of everything else on the host."""
     backend, with_gap, fast, driver_config = COLUMNS[column]
     period = 1.0 / BaxterConfig(**(driver_config or {})).rate_hz  # the driver's command period
     rows = []
@@ -143,9 +144,11 @@ def run(column: str, targets: np.ndarray, throws: int, load: str) -> list[dict]:
         open_session(connect=[endpoint]) as session,
     ):
         recorder, stream, operator = Recorder(session), CommandStream(session), Operator(session)
-        processes = stack_processes()
+        if favoured is not None:
+            favour(FAVOURABLE[favoured])
+        meter = CpuMeter()
         started = time.monotonic()
-        used = {pid: cpu_seconds(pid) for pid in processes}
+        meter.start()
         with busy(load):
             for index, target in enumerate(targets):
                 for seed in range(throws):
@@ -173,7 +176,11 @@ def run(column: str, targets: np.ndarray, throws: int, load: str) -> list[dict]:
                             row["long_gaps"] = int((gaps > 2 * period).sum())
                     rows.append(row)
             wall = time.monotonic() - started
-            shares = {m: (cpu_seconds(p) - used[p]) / wall for p, m in processes.items()}
+            shares = {
+                label: seconds / wall
+                for label, seconds in meter.used().items()
+                if label.startswith(STACK_MODULES)
+            }
         print(
             f"CPU use over the {wall:.0f} s of throws, share of one core: "
             + ", ".join(f"{module} {share:.2f}" for module, share in sorted(shares.items()))
@@ -231,6 +238,12 @@ def main() -> None:
     parser.add_argument("--throws", type=int, default=3, help="seeds per target (3)")
     parser.add_argument("--wild", type=float, default=0.3, help="m off that counts as wild")
     parser.add_argument("--load", choices=["none", "busy", "busy-nice"], default="none")
+    parser.add_argument(
+        "--favour",
+        choices=list(FAVOURABLE),
+        help=f"put this one stack process at nice {FAVOURED_NICE} (root only): with --load busy, "
+        "whether its CPU is what the throws need",
+    )
     parser.add_argument("--results", type=Path, default=Path("report/results.json"))
     parser.add_argument("--json", type=Path, help="also write every row here")
     parser.add_argument(
@@ -241,7 +254,7 @@ def main() -> None:
     if args.summarise:
         describe(json.loads(args.summarise.read_text()), targets, args.wild)
         return
-    rows = run(args.column, targets, args.throws, args.load)
+    rows = run(args.column, targets, args.throws, args.load, args.favour)
     describe(rows, targets, args.wild)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
