@@ -42,7 +42,13 @@ BEHIND_THE_WALL = (1.2, -1.0)
 
 
 @pytest.fixture(scope="module")
-def stack():
+def stack_logs(tmp_path_factory) -> Path:
+    """Where the module's stack writes each daemon's log (for a failing test's message)."""
+    return tmp_path_factory.mktemp("stack_logs")
+
+
+@pytest.fixture(scope="module")
+def stack(stack_logs):
     # local_stack returns once the router routes to every daemon; the operator waits for a
     # matching subscriber before each put. The wall reaches the driver and the tracker before
     # the first request (one link, in order), so nothing needs a pause. The candidates go as
@@ -51,7 +57,7 @@ def stack():
     # behind this wall instead of reported blocked (issue #16); the refined planner is tested
     # end to end in tests/drivers/test_real_arm_drivers.py and by the demo test.
     with (
-        local_stack(fast=True, refine=False) as endpoint,
+        local_stack(fast=True, refine=False, log_dir=stack_logs) as endpoint,
         open_session(connect=[endpoint]) as session,
     ):
         operator = Operator(session)
@@ -272,7 +278,7 @@ def test_up_places_the_world_file_and_the_world_key_replaces_it(tmp_path: Path) 
     assert f"world: 1 boxes from {good} placed" in "\n".join(up.log)
 
 
-def test_a_session_is_recorded_to_mcap_and_replayed(stack, tmp_path) -> None:
+def test_a_session_is_recorded_to_mcap_and_replayed(stack, stack_logs, tmp_path) -> None:
     import subprocess
     import sys
 
@@ -316,7 +322,19 @@ def test_a_session_is_recorded_to_mcap_and_replayed(stack, tmp_path) -> None:
         def missing() -> list[str]:
             return [t for t in expected if f"first message on {t}" not in lines]
 
-        assert wait_for(lambda: not missing(), 60), (missing(), lines)
+        if not wait_for(lambda: not missing(), 60):
+            # Seen in two loaded CI runs, the second with the driver's plain puts (which a
+            # client always sends to its router): every key but joint states. Whether they
+            # reach a fresh subscriber now, and the driver's log, tell which side lost them.
+            heard = threading.Event()
+            probe = session.declare_subscriber(messages.JOINT_STATES_KEY, lambda _: heard.set())
+            streaming = heard.wait(5.0)
+            probe.undeclare()
+            driver = (stack_logs / "driver.log").read_text().splitlines()[-20:]
+            raise AssertionError(
+                f"not recorded: {missing()}; joint states reach a fresh "
+                f"subscriber of the test's now: {streaming}; recorder: {lines}; driver: {driver}"
+            )
     finally:
         if record.poll() is None:
             record.send_signal(signal.SIGINT)
