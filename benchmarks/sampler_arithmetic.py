@@ -13,10 +13,10 @@ multiply-adds that evaluation does and the rate that makes. A rate near what one
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 import torch
+from gpn_speed import median_ms  # this folder's
 from torch import nn
 
 from gpn_hil import shipped
@@ -24,16 +24,6 @@ from gpn_hil.hil.planner_daemon import load_live_sampler
 from gpn_hil.learning.generative.flow import FlowSampler, integrate
 
 CANDIDATES = 64  # the planner's pool
-
-
-def median_ms(function, repeats: int) -> float:
-    function()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
 
 
 def multiply_adds(network: nn.Module, rows: int) -> int:
