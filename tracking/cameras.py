@@ -79,7 +79,11 @@ class Camera:
             self.matrix,
             np.asarray(self.distortion, float),
         ).reshape(-1, 2)
-        directions = np.column_stack([normalised, np.ones(len(normalised))]) @ self.rotation
+        # (x, y, 1) @ rotation written out: each row's ray is then the same whether it is
+        # undistorted alone or with a batch (a matrix product rounds by the batch's shape), so
+        # a throw's frames do not depend on how its ground truth was cut into batches.
+        right, down, forward = self.rotation
+        directions = normalised[:, :1] * right + normalised[:, 1:] * down + forward
         return directions / np.linalg.norm(directions, axis=1, keepdims=True)
 
     def in_image(self, pixels: np.ndarray, margin_px: float = 2.0) -> np.ndarray:

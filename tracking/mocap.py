@@ -184,7 +184,8 @@ class EmulatedMocap:
         return times[times > after + 1e-9]
 
     def observe(self, truth: GroundTruth, times: np.ndarray) -> list[list[tuple[int, np.ndarray]]]:
-        """Per frame, the (camera index, centroid px) of every camera that sees the ball."""
+        """Per frame, the (camera index, unit world direction (3,) of the ray through the ball's
+        centroid in its image) of every camera that sees the ball."""
         if len(times) == 0:
             return []
         s = self.settings
@@ -197,7 +198,7 @@ class EmulatedMocap:
         )
         seen: list[list[tuple[int, np.ndarray]]] = [[] for _ in times]
         candidates = np.zeros((len(times), len(self.cameras)), dtype=bool)
-        centroids = np.zeros((len(times), len(self.cameras), 2))
+        rays = np.zeros((len(times), len(self.cameras), 3))
         for j, camera in enumerate(self.cameras):
             depth = camera.depth(middle)
             pixels = camera.project(sub_ball.reshape(-1, 3)).reshape(
@@ -209,7 +210,9 @@ class EmulatedMocap:
             sigma = s.pixel_noise_px * np.sqrt(1 + (streak / np.maximum(blob, 1e-6)) ** 2)
             centroid = centroid + noise[:, j] * sigma[:, None]
             candidates[:, j] = (depth > 0.1) & (blob >= s.min_blob_px) & camera.in_image(centroid)
-            centroids[:, j] = centroid
+            # Every frame's ray in one undistortion: one call per sighting was a tenth of the
+            # tracker's time (py-spy, fast-emulated throws).
+            rays[:, j] = camera.rays(centroid)
         for k in range(len(times)):
             cams = np.flatnonzero(candidates[k])
             if len(cams) == 0:
@@ -221,7 +224,7 @@ class EmulatedMocap:
             clear = self.scene.clear_lines(
                 arm[k], self._origins[cams], middle[k] + 1.05 * self.radius * toward
             )
-            seen[k] = [(int(j), centroids[k, j]) for j in cams[clear]]
+            seen[k] = [(int(j), rays[k, j]) for j in cams[clear]]
         return seen
 
     def capture(self, truth: GroundTruth, after: float = -np.inf) -> list[MocapFrame]:
@@ -236,7 +239,7 @@ class EmulatedMocap:
             markers: tuple[Marker, ...] = ()
             if len(sightings) >= s.min_rays:
                 origins = self._origins[[j for j, _ in sightings]]
-                directions = np.concatenate([self.cameras[j].rays(c[None]) for j, c in sightings])
+                directions = np.array([ray for _, ray in sightings])
                 marker = triangulate(origins, directions, s.residual_gate_m, s.min_rays)
                 if marker is not None:
                     markers = (

@@ -60,6 +60,14 @@ def test_triangulation_gates_a_bad_ray() -> None:
     assert triangulate(origins[:1], directions[:1]) is None
 
 
+def test_a_ray_is_the_same_alone_and_in_a_batch(rng) -> None:
+    # The rig undistorts a batch's frames at once; a frame's ray must not depend on the batch.
+    pixels = rng.uniform([0.0, 0.0], [1280.0, 1024.0], size=(50, 2))
+    for camera in ring_rig():
+        alone = np.concatenate([camera.rays(pixel[None]) for pixel in pixels])
+        np.testing.assert_array_equal(camera.rays(pixels), alone)
+
+
 def test_ground_truth_covers_hand_flight_and_rest(model, throws) -> None:
     _, result = throws[0]
     truth = GroundTruth.from_throw(result, ArmKinematics(model))
