@@ -68,7 +68,7 @@ SHORT_LABELS = {
     "chromedriver": "browser",
     OWN: "timing client",
 }
-# --kinds names: the stacks whose request latencies are compared, and the console's arguments
+# --kinds names: the kinds whose request latencies are compared, and the console's arguments
 # (None: no console). Each console runs at its default nice (10) but the "-nice0" kinds.
 KINDS = {
     "none": ("no console", None),
@@ -223,7 +223,7 @@ def main() -> None:
         nargs="+",
         choices=list(KINDS),
         default=list(KINDS),
-        help="the stacks whose latencies alternate (all seven; the first is the baseline)",
+        help="the kinds whose latencies alternate (all seven; the first is the baseline)",
     )
     parser.add_argument(
         "--pause",
@@ -260,11 +260,16 @@ def main() -> None:
                 shared = block_stack.enter_context(local_stack(fast=True))
                 # A fresh stack's first requests are its slowest (zenoh's first large puts,
                 # docs/stack.md): they are nobody's, so they are not timed.
+                # Other targets than the block's timed ones (seed 10 * block), so no kind's
+                # requests were answered before.
                 request_latencies(shared, targets(WARM_UP_REQUESTS, 10 * block + 5))
             for name in args.kinds[shift:] + args.kinds[:shift]:
                 kind, console_args = KINDS[name]
                 with contextlib.ExitStack() as stack:
-                    endpoint = shared or stack.enter_context(local_stack(fast=True))
+                    if shared is None:
+                        endpoint = stack.enter_context(local_stack(fast=True))
+                    else:
+                        endpoint = shared
                     port = free_port()
                     console = None
                     if console_args is not None:
@@ -313,7 +318,7 @@ def main() -> None:
     # idle streams (joint states, statuses) are in the figures, alike for every kind.
     print("CPU time per request, ms, by process:")
     for kind, used in cpu.items():
-        count = len(latencies[kind])
+        count = args.requests * args.blocks  # sent, answered with a trajectory or not
         parts = ", ".join(f"{label} {1e3 * s / count:.1f}" for label, s in sorted(used.items()))
         print(f"  {kind}: {parts}; all {1e3 * sum(used.values()) / count:.1f}")
     if args.latency_only:

@@ -53,15 +53,19 @@ def module_of(pid: int) -> str | None:
         argv = (PROC / str(pid) / "cmdline").read_bytes().split(b"\0")
     except OSError:
         return None
-    return argv[argv.index(b"-m") + 1].decode() if b"-m" in argv[:-1] else None
+    if b"-m" not in argv[:-1]:
+        return None
+    return argv[argv.index(b"-m") + 1].decode(errors="replace")
 
 
 def program_of(pid: int) -> str:
-    """The file name of what `pid` runs ("chromedriver"), "?" once it is gone."""
+    """The file name of what `pid` runs ("chromedriver"); "?" once it is gone (or a zombie,
+    whose command line is empty)."""
     try:
-        return Path((PROC / str(pid) / "cmdline").read_bytes().split(b"\0")[0].decode()).name
-    except (OSError, IndexError):
+        program = (PROC / str(pid) / "cmdline").read_bytes().split(b"\0")[0]
+    except OSError:
         return "?"
+    return Path(program.decode(errors="replace")).name or "?"
 
 
 def cpu_seconds(pid: int) -> float:
@@ -119,8 +123,14 @@ class CpuMeter:
 def renice(root: int, nice: int) -> None:
     """Set the nice value of `root` and every process below it, each of their threads (Linux
     keeps one per thread; threads started later inherit their creator's). A negative value
-    needs root or CAP_SYS_NICE: PermissionError otherwise."""
+    needs root or CAP_SYS_NICE: PermissionError otherwise. Lowering the priority skips what
+    this user may not change (a helper running as another user)."""
     for pid in descendants(root):
         for task in (PROC / str(pid) / "task").glob("*"):
-            with contextlib.suppress(ProcessLookupError, FileNotFoundError, ValueError):
+            try:
                 os.setpriority(os.PRIO_PROCESS, int(task.name), nice)
+            except (ProcessLookupError, FileNotFoundError, ValueError):
+                continue  # ended meanwhile
+            except PermissionError:
+                if nice < 0:
+                    raise

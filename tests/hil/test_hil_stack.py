@@ -323,17 +323,18 @@ def test_a_session_is_recorded_to_mcap_and_replayed(stack, stack_logs, tmp_path)
             return [t for t in expected if f"first message on {t}" not in lines]
 
         if not wait_for(lambda: not missing(), 60):
-            # Seen in two loaded CI runs, the second with the driver's plain puts (which a
-            # client always sends to its router): every key but joint states. Whether they
-            # reach a fresh subscriber now, and the driver's log, tell which side lost them.
+            lost = missing()
+            # Two loaded CI runs recorded every key but joint states, the second after the
+            # driver's joint states became plain puts, which a client never filters. Whether
+            # they reach a fresh subscriber now, and the driver's log, tell which side lost them.
             heard = threading.Event()
             probe = session.declare_subscriber(messages.JOINT_STATES_KEY, lambda _: heard.set())
             streaming = heard.wait(5.0)
             probe.undeclare()
             driver = (stack_logs / "driver.log").read_text().splitlines()[-20:]
             raise AssertionError(
-                f"not recorded: {missing()}; joint states reach a fresh "
-                f"subscriber of the test's now: {streaming}; recorder: {lines}; driver: {driver}"
+                f"not recorded: {lost}; joint states reach a fresh subscriber on the test's "
+                f"session: {streaming}; recorder: {lines}; driver: {driver}"
             )
     finally:
         if record.poll() is None:
