@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import gc
 import logging
+import os
 import signal
+import sys
 import threading
+from typing import Protocol
+
+# How long a daemon that was asked to stop waits for zenoh to close its session.
+CLOSE_TIMEOUT_S = 5.0
 
 
 def configure_logging(verbose: bool) -> None:
@@ -38,3 +44,30 @@ def freeze_startup_heap() -> None:
     """
     gc.collect()
     gc.freeze()
+
+
+class Closable(Protocol):
+    def close(self) -> object: ...
+
+
+def close_or_exit(session: Closable, timeout_s: float = CLOSE_TIMEOUT_S, code: int = 0) -> None:
+    """Close `session`; if it has not closed within `timeout_s`, say so on stderr and end the
+    process at once with exit status `code`.
+
+    zenoh's close can block: for about 10 s, then a ZError, on a link losing packets
+    (eclipse-zenoh/zenoh#2675), and for good in a router in zenoh's own CI (#1267). One CI run
+    here saw the router, asked to stop with SIGINT, still running 20 s later. A daemon asked to
+    stop must stop, and an interpreter that exits with a session open hangs (eclipse-zenoh
+    1.10), so the process ends with `os._exit`.
+    """
+    closer = threading.Thread(target=session.close, name="zenoh-close", daemon=True)
+    closer.start()
+    closer.join(timeout_s)
+    if closer.is_alive():
+        print(
+            f"warning: the zenoh session did not close within {timeout_s:g} s; exiting without it",
+            file=sys.stderr,
+            flush=True,
+        )
+        sys.stdout.flush()
+        os._exit(code)

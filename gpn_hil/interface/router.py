@@ -15,7 +15,7 @@ import sys
 
 import zenoh
 
-from gpn_hil.interface.lifecycle import stop_on_signals
+from gpn_hil.interface.lifecycle import close_or_exit, stop_on_signals
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,12 +42,14 @@ def main(argv: list[str] | None = None) -> int:
     except zenoh.ZError as exc:
         print(f"error: the router cannot listen: {exc}", file=sys.stderr)
         return 2
-    with session:
+    try:
         print(
             f"gpn-hil router on {', '.join(args.listen) or 'the configured endpoints'}: ready",
             flush=True,
         )
         stop.wait()
+    finally:
+        close_or_exit(session)
     return 0
 
 
