@@ -317,8 +317,8 @@ def main() -> None:
     # request_latencies waits 1 s for its subscribers before the first request: that second's
     # idle streams (joint states, statuses) are in the figures, alike for every kind.
     print("CPU time per request, ms, by process:")
+    count = args.requests * args.blocks  # sent, answered with a trajectory or not
     for kind, used in cpu.items():
-        count = args.requests * args.blocks  # sent, answered with a trajectory or not
         parts = ", ".join(f"{label} {1e3 * s / count:.1f}" for label, s in sorted(used.items()))
         print(f"  {kind}: {parts}; all {1e3 * sum(used.values()) / count:.1f}")
     if args.latency_only:

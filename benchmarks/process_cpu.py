@@ -12,6 +12,7 @@ console_speed.py and wild_throws.py.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 from pathlib import Path
 
@@ -115,7 +116,7 @@ class CpuMeter:
         totals: dict[str, float] = {OWN: own_cpu_seconds() - self._own}
         for pid, label in labelled_descendants().items():
             now = cpu_seconds(pid)
-            if now == now:  # not NaN: still running
+            if not math.isnan(now):  # still running
                 totals[label] = totals.get(label, 0.0) + now - self._before.get(pid, 0.0)
         return totals
 

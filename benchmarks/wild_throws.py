@@ -44,7 +44,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from process_cpu import CpuMeter, labelled_descendants, module_of, renice  # this folder's
+from process_cpu import CpuMeter, descendants, module_of, renice  # this folder's
 from wire_landing_error import Recorder  # this folder's: the same recording
 
 from gpn_hil import shipped
@@ -114,7 +114,7 @@ class CommandStream:
 def favour(module: str) -> None:
     """Put the stack process running `module` (a child of this one) at nice `FAVOURED_NICE`,
     every thread, so that on a busy host it alone comes before the busy loops."""
-    found = [pid for pid in labelled_descendants() if module_of(pid) == module]
+    found = [pid for pid in descendants(os.getpid()) if module_of(pid) == module]
     if not found:
         raise SystemExit(f"no stack process runs {module}")
     try:
