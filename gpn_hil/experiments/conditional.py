@@ -109,10 +109,10 @@ def why_gpn(feasibility: dict[str, Any]) -> str:
         f"feasibility terms, leaves the joint range on {1 - feasibility['retimed_share']:.0%} of "
         f"its raw throws (not retimable), and {1 - feasibility['free_share_of_retimed']:.0%} "
         f"of the rest collide ({collisions or 'none'}; python benchmarks/gpn_feasibility.py "
-        "names the links: mostly the ball against the pedestal at the grid targets on its back "
-        "face's line, and the upper elbow against the torso); a colliding throw lands "
-        "elsewhere. The terms trade diversity against feasibility (docs/models.md, issue #15 "
-        "section)"
+        "names the links: the ball against the pedestal, the upper elbow against the torso "
+        "and the forearm, and the wrist against the ball after release); a colliding throw "
+        "lands elsewhere. "
+        "The terms trade diversity against feasibility (docs/models.md, issue #15 section)"
     )
 
 

@@ -27,12 +27,16 @@ from gpn_hil.experiments.settings import ExperimentSettings
 from gpn_hil.files import sha256_of
 from gpn_hil.learning.baselines import ConditionalKDE, RepertoireLookup
 from gpn_hil.learning.episodes import save_npz
+from gpn_hil.learning.generative import base as generative_base
+from gpn_hil.learning.generative import flow as flow_family
+from gpn_hil.learning.generative import gpn as gpn_family
 from gpn_hil.learning.generative import load_sampler
 from gpn_hil.learning.generative.base import LandingArea, PolicySampler
 from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_cells, robot_keep_out
 from gpn_hil.planning import planner, refine, refine_kernels
 from gpn_hil.robot import geometry
 from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.throw import landing_projection
 
 # Methods sampled from a distribution, in the order they are reported. "GPN+R" is the GPN's
 # samples refined onto the target, clear of known obstacles and of the robot's own body
@@ -42,6 +46,13 @@ POOL_METHODS = ("QD", "GPN", "GPN+R", "flow", "flow+P")
 REFINED, PROJECTED_FLOW = "GPN+R", "flow+P"
 OCCLUSION_CELL, OCCLUSION_HEIGHT, OCCLUSION_MARGIN = 0.25, 0.25, 0.5
 COMPUTE_SECONDS = "_compute_s"  # stored with each cached stage
+
+
+def _code_digest(*modules) -> str:
+    """16 hex digits of the modules' source files."""
+    return hashlib.sha256(
+        b"".join(Path(str(module.__file__)).read_bytes() for module in modules)
+    ).hexdigest()[:16]
 
 
 def target_grid(landing: np.ndarray, size: int) -> np.ndarray:
@@ -144,12 +155,14 @@ class Context:
         # the sampler that refines the GPN's draws and of the planner that refines for the live
         # retry loop, so that a change to any of them is recomputed (the robot's URDF is the
         # emulator's too).
-        self.refiner_digest = hashlib.sha256(
-            b"".join(
-                Path(str(module.__file__)).read_bytes()
-                for module in (refine, refine_kernels, geometry, refined_sampler, planner)
-            )
-        ).hexdigest()[:16]
+        self.refiner_digest = _code_digest(
+            refine, refine_kernels, geometry, refined_sampler, planner
+        )
+        # What a generative model's samples depend on beyond its checkpoint: the sampling
+        # code, and the landing projection with the refiner's touchdown points it aims at.
+        self.sampler_digest = _code_digest(
+            generative_base, gpn_family, flow_family, landing_projection, refine
+        )
         self.occlusion_area = self._occlusion_area()
         self.cells = occlusion_cells(self.occlusion(0.0))
         self._executor: Executor | None = None
@@ -189,8 +202,13 @@ class Context:
             self._executor = None
 
     def method_inputs(self, method: str) -> str:
-        """The method's name for a stage key: `REFINED` with the refiner's digest."""
-        return f"{method}@{self.refiner_digest}" if method == REFINED else method
+        """The method's name for a stage key, with the digests of the code its samples
+        depend on: a generative model's sampler, and for `REFINED` the refiner's too."""
+        if method == REFINED:
+            return f"{method}@{self.sampler_digest}@{self.refiner_digest}"
+        if isinstance(self.samplers.get(method), PolicySampler):
+            return f"{method}@{self.sampler_digest}"
+        return method
 
     def key(self, *fields: str, extra: object = None) -> str:
         """Digest of the named settings, the input files and `extra`."""

@@ -109,6 +109,28 @@ def run(ctx: Context) -> dict:
     return results
 
 
+def _good_throws(ctx: Context, pool: Pool, tau: float) -> np.ndarray:
+    """(T, n) whether each of the raw protocol's n throws per target lands clean within τ with
+    no obstacles."""
+    n = ctx.settings.throws
+    errors = pool.outcomes.errors(np.repeat(ctx.targets, pool.shape[1], axis=0))
+    good = pool.outcomes.clean & (errors <= tau)
+    return good.reshape(pool.shape)[:, :n]
+
+
+def shared_cell_blocked(ctx: Context, pool: Pool, tau: float) -> list[float]:
+    """Per occlusion rate: the share of (target, map) pairs where a cell that every one of the
+    target's good raw throws (`_good_throws`) touches is blocked, so that all of them fail
+    together. Throws that land on the target itself share its cells."""
+    good = _good_throws(ctx, pool, tau)
+    touched = pool.outcomes.touched.reshape(*pool.shape, -1)[:, : ctx.settings.throws]
+    shared = np.array([touched[t][good[t]].all(axis=0) & good[t].any() for t in range(len(good))])
+    return [
+        float(_touches(shared, occlusion_masks(ctx, r), (len(shared), 1)).mean())
+        for r in range(len(ctx.settings.occlusion_rates))
+    ]
+
+
 def _points(points: np.ndarray) -> str:
     """'(x, y), (x, y)' in m."""
     return ", ".join(f"({x:.2f}, {y:.2f})" for x, y in points)
@@ -131,7 +153,7 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
     curve = {m: table.mean(axis=(0, 1)) for m, table in raw.items()}
     planner = tables[PLANNER]
     best = max(planner, key=lambda m: planner[m][:, :, ti].mean())
-    # Without obstacles: how often each method lands within τ at all.
+    # At the lowest occlusion rate: the share of targets with one hit within τ (k = 1).
     open_hits = {m: raw[m][0, 0, ti] for m in raw}
     # Of the GPN's raw throws, the share ruckig retimes and python-fcl finds free.
     feasibility = gpn_feasibility(ctx)
@@ -195,6 +217,11 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
     free = pool.checks.free.reshape(pool.shape)[:, : s.throws] & executable
     refined_free = float(free.sum() / max(executable.sum(), 1))
     stuck = ctx.targets[~free.any(axis=1)]
+    # Why k = 1 falls short: the share of maps where one blocked cell takes every good throw
+    # of a target at once; and why k = 9 does: targets with fewer good throws than that.
+    shared = {m: np.mean(shared_cell_blocked(ctx, ctx.pool(m), tau)) for m in (REFINED, "QD")}
+    good = {m: _good_throws(ctx, ctx.pool(m), tau).sum(axis=1) for m in (REFINED, "QD")}
+    k_top = s.ks[k_high]
     rows.append(
         Claim(
             f"(this stack's target) GPN + refinement: SuccessesProportion(k = {s.ks[k_low]}, "
@@ -209,15 +236,18 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
                 refined[:, k_low, tight].mean() >= 0.9
                 and (refined[:, :, ti].mean(axis=0) >= qd.mean(axis=0)).all()
             ),
-            f"refined throws land on the target when they fly, but {1 - refined_free:.0%} of "
-            f"the retimable ones collide with the robot itself or the floor (raw: no fcl "
-            f"filter)"
-            + (f", and none is retimable and free at {_points(stuck)}" if len(stuck) else "")
-            + f"; so with no obstacles only {open_hits[REFINED]:.0%} of targets get one within "
-            f"{tau:g} m; the landing projection on flow's samples (flow+P), closer to the data, "
-            "has "
-            f"{raw[PROJECTED_FLOW][:, k_low, tight].mean():.2f} at k = {s.ks[k_low]}, "
-            f"τ = {s.taus[tight]:g}",
+            f"refined throws land on the target itself, so they share its cells: on "
+            f"{shared[REFINED]:.1%} of (target, map) pairs (mean over rates) a cell every one "
+            f"of a target's good throws (clean, within {tau:g} m with no obstacles) touches is "
+            f"blocked and all of them fail together (1 − that: "
+            f"{1 - shared[REFINED]:.3f}, against its SuccessesProportion at k = "
+            f"{s.ks[k_low]} of {refined[:, k_low, ti].mean():.3f}); QD's landings scatter a "
+            f"few cm, and its share is {shared['QD']:.1%}. At k = {k_top}: with no obstacles "
+            f"{int((good[REFINED] < k_top).sum())} targets have fewer than {k_top} good "
+            f"refined throws (QD {int((good['QD'] < k_top).sum())}), as "
+            f"{1 - refined_free:.0%} of the retimable ones collide with the robot itself or "
+            f"the floor (raw: no fcl filter)"
+            + (f", and none is retimable and free at {_points(stuck)}" if len(stuck) else ""),
         )
     )
     rows.append(

@@ -217,6 +217,20 @@ def test_projection_as_flow_sampling_guidance(data, model, forward) -> None:
     assert np.median(after) < 1e-6 < 0.01 < np.median(before)
 
 
+def test_the_projection_lands_beside_the_pedestal_not_on_it(model, forward) -> None:
+    """A ball touching down at the pedestal's back face would hit it: the projection aims
+    such a target at the refiner's touchdown point, 6.6 cm behind; elsewhere at the target."""
+    from gpn_hil.planning.refine import CandidateRefiner
+
+    targets = np.array([[-0.50, -0.20], [1.2, -1.0]])
+    aims = np.array([CandidateRefiner(model).touchdown(t) for t in targets])
+    assert 0.06 < np.linalg.norm(aims[0] - targets[0]) < 0.07
+    np.testing.assert_array_equal(aims[1], targets[1])
+    samples = load_sampler(shipped_data.GPN_FEASIBLE).sample(targets, 16, seed=0)
+    off_aim = _landing_errors(samples, aims, forward)
+    assert np.median(off_aim, axis=1).max() < 1e-6, off_aim
+
+
 def test_flow_integration_steps_can_be_set_when_loading(data, model) -> None:
     """Fewer midpoint steps give nearby samples from the same noise (8 against the
     checkpoint's 16); anything but a flow model, or no steps, is refused."""

@@ -635,6 +635,9 @@ class PolicySampler(ABC):
             change of release velocities that lands it there, drag-free). None: as the model
             was trained (`trained_with_projection`); True on a model trained without it is
             guidance at sampling time; False on one trained with it shows the raw proposals.
+            Where a ball cannot touch down on the condition clear of the robot's own pedestal,
+            the projection lands it at the nearest point where it can
+            (`CandidateRefiner.touchdown`, as refinement aims), not into the pedestal.
     """
 
     config_type: ClassVar[type[FamilyConfig]]
@@ -646,6 +649,7 @@ class PolicySampler(ABC):
         self.area = LandingArea.from_dict(meta["area"])
         self.project = self.trained_with_projection if project is None else project
         self._projection: Any = None
+        self._refiner: Any = None  # for its touchdown points, made on the first projection
 
     @property
     def trained_with_projection(self) -> bool:
@@ -653,13 +657,17 @@ class PolicySampler(ABC):
         with it unless told otherwise)."""
         return bool(getattr(self.config, "projection", False))
 
-    def _project(self, policies: np.ndarray, conditions: np.ndarray) -> np.ndarray:
-        """(K, 15) policies moved onto (K, 2) conditions by `LandingProjection` (float64)."""
+    def _project(self, policies: np.ndarray, conditions: np.ndarray, n: int) -> np.ndarray:
+        """(M·n, 15) policies, n per condition in order, moved by `LandingProjection`
+        (float64) onto the (M, 2) conditions' touchdown points."""
+        from gpn_hil.planning.refine import CandidateRefiner
         from gpn_hil.throw.landing_projection import LandingProjection
 
         if self._projection is None:
             self._projection = LandingProjection(BaxterModel(), dtype=torch.float64)
-        projected = self._projection(torch.as_tensor(policies), torch.as_tensor(conditions))
+            self._refiner = CandidateRefiner(BaxterModel())
+        aims = np.repeat([self._refiner.touchdown(c) for c in conditions], n, axis=0)
+        projected = self._projection(torch.as_tensor(policies), torch.as_tensor(aims))
         return np.clip(projected.numpy(), self.normalizer.policy_low, self.normalizer.policy_high)
 
     @abstractmethod
@@ -694,7 +702,7 @@ class PolicySampler(ABC):
         policies = self.normalizer.policy_from_unit(unit_policy.astype(float))
         if self.project:
             # The landing head (if any) described the unprojected proposal: predict afresh.
-            policies, unit_landing = self._project(policies, np.repeat(conditions, n, axis=0)), None
+            policies, unit_landing = self._project(policies, conditions, n), None
         landing: np.ndarray | Callable[[], np.ndarray]
         if unit_landing is None:
             drawn = policies.copy()  # as drawn, whatever a caller does to `Samples.policies`
