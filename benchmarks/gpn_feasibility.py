@@ -12,7 +12,9 @@ leaves the robot's own body to python-fcl). Per model, the share of samples that
   and how many of ruckig's refusals the training's range check (`TorchRangeCheck`, at margin 0:
   training keeps 0.05 rad) flags, and how many throws ruckig retimes it flags;
 - python-fcl finds free of collisions (of all samples), and the first collision pairs;
-- land within 1 cm of the target by the forward model;
+- land within 1 cm of their aim by the forward model: the target, or where no ball touches
+  down there clear of the robot's pedestal, the point beside it that the projection and
+  the refiner aim at (`CandidateRefiner.touchdown`; three of the grid's targets);
 - pass all three ("good"), with the median flight diversity of the good ones per target.
 
 This is what the experiments' "why it differs" lines measure for the raw protocol.
@@ -79,7 +81,7 @@ def main() -> None:
     range_check = TorchRangeCheck(model, margin=0.0, dtype=torch.float64)
     with np.load(shipped.REPERTOIRE) as data:
         targets = target_grid(data["landing"], 5)
-    goal = np.repeat(targets, PER_TARGET, axis=0)
+    aims = np.repeat([refiner.touchdown(t) for t in targets], PER_TARGET, axis=0)
     for path in args.checkpoint:
         sampler = load_sampler(
             path, project=True if args.project else None, sample_steps=args.sample_steps
@@ -106,14 +108,14 @@ def main() -> None:
             if not r.collision_free
         )
         prediction = forward.predict(policies, validate=False)
-        on_target = np.linalg.norm(prediction.landing - goal, axis=1) <= ON_TARGET_M
+        on_target = np.linalg.norm(prediction.landing - aims, axis=1) <= ON_TARGET_M
         good = (free & on_target).reshape(len(targets), PER_TARGET)
         flights = forward.ball_waypoints(prediction).reshape(len(targets), PER_TARGET, -1, 3)
         spread = np.median([diversity(f[g]) for f, g in zip(flights, good, strict=True)])
         label = f"{Path(path).name}{' + projection' if sampler.project else ''}"
         label += " + refinement" if args.refine else ""
         print(
-            f"{label}: retimed {retimed.mean():.1%}, fcl-free {free.mean():.1%}, on target "
+            f"{label}: retimed {retimed.mean():.1%}, fcl-free {free.mean():.1%}, on its aim "
             f"(≤ {ON_TARGET_M * 100:g} cm, forward model) {on_target.mean():.1%}, all three "
             f"{good.mean():.1%}, diversity of those {spread:.3f} m (median per target)"
         )

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,15 +29,13 @@ from gpn_hil.files import sha256_of
 from gpn_hil.learning.baselines import ConditionalKDE, RepertoireLookup
 from gpn_hil.learning.episodes import save_npz
 from gpn_hil.learning.generative import base as generative_base
-from gpn_hil.learning.generative import flow as flow_family
-from gpn_hil.learning.generative import gpn as gpn_family
 from gpn_hil.learning.generative import load_sampler
 from gpn_hil.learning.generative.base import LandingArea, PolicySampler
 from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_cells, robot_keep_out
 from gpn_hil.planning import planner, refine, refine_kernels
 from gpn_hil.robot import geometry
 from gpn_hil.robot.baxter import BaxterModel
-from gpn_hil.throw import landing_projection
+from gpn_hil.throw import landing_projection, torch_model
 
 # Methods sampled from a distribution, in the order they are reported. "GPN+R" is the GPN's
 # samples refined onto the target, clear of known obstacles and of the robot's own body
@@ -53,6 +52,16 @@ def _code_digest(*modules) -> str:
     return hashlib.sha256(
         b"".join(Path(str(module.__file__)).read_bytes() for module in modules)
     ).hexdigest()[:16]
+
+
+def sampler_digest(sampler: PolicySampler) -> str:
+    """What a generative model's samples depend on beyond its checkpoint: the sampling code and
+    its family's, and where it projects, the landing projection, the torch model it runs on
+    and the touchdown points it aims at (the refiner and the robot geometry behind them)."""
+    modules = [generative_base, sys.modules[type(sampler).__module__]]
+    if sampler.project:
+        modules += [landing_projection, torch_model, refine, geometry]
+    return _code_digest(*modules)
 
 
 def target_grid(landing: np.ndarray, size: int) -> np.ndarray:
@@ -158,11 +167,11 @@ class Context:
         self.refiner_digest = _code_digest(
             refine, refine_kernels, geometry, refined_sampler, planner
         )
-        # What a generative model's samples depend on beyond its checkpoint: the sampling
-        # code, and the landing projection with the refiner's touchdown points it aims at.
-        self.sampler_digest = _code_digest(
-            generative_base, gpn_family, flow_family, landing_projection, refine
-        )
+        self.sampler_digests = {
+            name: sampler_digest(sampler)
+            for name, sampler in self.samplers.items()
+            if isinstance(sampler, PolicySampler)
+        }
         self.occlusion_area = self._occlusion_area()
         self.cells = occlusion_cells(self.occlusion(0.0))
         self._executor: Executor | None = None
@@ -205,9 +214,9 @@ class Context:
         """The method's name for a stage key, with the digests of the code its samples
         depend on: a generative model's sampler, and for `REFINED` the refiner's too."""
         if method == REFINED:
-            return f"{method}@{self.sampler_digest}@{self.refiner_digest}"
-        if isinstance(self.samplers.get(method), PolicySampler):
-            return f"{method}@{self.sampler_digest}"
+            return f"{method}@{self.sampler_digests['GPN']}@{self.refiner_digest}"
+        if method in self.sampler_digests:
+            return f"{method}@{self.sampler_digests[method]}"
         return method
 
     def key(self, *fields: str, extra: object = None) -> str:

@@ -105,7 +105,7 @@ def run(ctx: Context) -> dict:
         "chosen_throws": extra,
     }
     results["figures"] = [figure_heat_maps(ctx, tables), figure_tau(ctx, tables), figure_map(ctx)]
-    results["claims"] = [c.to_dict() for c in claims(ctx, tables)]
+    results["claims"] = [c.to_dict() for c in claims(ctx, tables, all_masks)]
     return results
 
 
@@ -118,17 +118,22 @@ def _good_throws(ctx: Context, pool: Pool, tau: float) -> np.ndarray:
     return good.reshape(pool.shape)[:, :n]
 
 
-def shared_cell_blocked(ctx: Context, pool: Pool, tau: float) -> list[float]:
-    """Per occlusion rate: the share of (target, map) pairs where a cell that every one of the
-    target's good raw throws (`_good_throws`) touches is blocked, so that all of them fail
-    together. Throws that land on the target itself share its cells."""
+def shared_cells(
+    ctx: Context, pool: Pool, tau: float, all_masks: list[np.ndarray]
+) -> tuple[float, float]:
+    """Means over the occlusion rates' (target, map) pairs of: whether a cell that every one of
+    the target's good raw throws (`_good_throws`) touches is blocked, so that all of them fail
+    together (throws that land on one point share its cells); and whether the target has a
+    good throw and no such cell is blocked, a bound on the raw protocol's
+    SuccessesProportion(k = 1, τ)."""
     good = _good_throws(ctx, pool, tau)
     touched = pool.outcomes.touched.reshape(*pool.shape, -1)[:, : ctx.settings.throws]
-    shared = np.array([touched[t][good[t]].all(axis=0) & good[t].any() for t in range(len(good))])
-    return [
-        float(_touches(shared, occlusion_masks(ctx, r), (len(shared), 1)).mean())
-        for r in range(len(ctx.settings.occlusion_rates))
-    ]
+    has_good = np.asarray(good.any(axis=1))
+    shared = np.array([touched[t][good[t]].all(axis=0) & has_good[t] for t in range(len(good))])
+    blocked = np.concatenate(
+        [_touches(shared, masks, (len(shared), 1))[:, 0] for masks in all_masks], axis=1
+    )  # (T, rates · M)
+    return float(blocked.mean()), float((has_good[:, None] & ~blocked).mean())
 
 
 def _points(points: np.ndarray) -> str:
@@ -140,7 +145,7 @@ def _tau_index(ctx: Context, tau: float = 0.2) -> int:
     return int(np.argmin(np.abs(np.asarray(ctx.settings.taus) - tau)))
 
 
-def claims(ctx: Context, tables: dict) -> list[Claim]:
+def claims(ctx: Context, tables: dict, all_masks: list[np.ndarray]) -> list[Claim]:
     s = ctx.settings
     ti = _tau_index(ctx)
     tau = s.taus[ti]
@@ -219,7 +224,7 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
     stuck = ctx.targets[~free.any(axis=1)]
     # Why k = 1 falls short: the share of maps where one blocked cell takes every good throw
     # of a target at once; and why k = 9 does: targets with fewer good throws than that.
-    shared = {m: np.mean(shared_cell_blocked(ctx, ctx.pool(m), tau)) for m in (REFINED, "QD")}
+    shared = {m: shared_cells(ctx, ctx.pool(m), tau, all_masks) for m in (REFINED, "QD")}
     good = {m: _good_throws(ctx, ctx.pool(m), tau).sum(axis=1) for m in (REFINED, "QD")}
     k_top = s.ks[k_high]
     rows.append(
@@ -236,15 +241,16 @@ def claims(ctx: Context, tables: dict) -> list[Claim]:
                 refined[:, k_low, tight].mean() >= 0.9
                 and (refined[:, :, ti].mean(axis=0) >= qd.mean(axis=0)).all()
             ),
-            f"refined throws land on the target itself, so they share its cells: on "
-            f"{shared[REFINED]:.1%} of (target, map) pairs (mean over rates) a cell every one "
-            f"of a target's good throws (clean, within {tau:g} m with no obstacles) touches is "
-            f"blocked and all of them fail together (1 − that: "
-            f"{1 - shared[REFINED]:.3f}, against its SuccessesProportion at k = "
-            f"{s.ks[k_low]} of {refined[:, k_low, ti].mean():.3f}); QD's landings scatter a "
-            f"few cm, and its share is {shared['QD']:.1%}. At k = {k_top}: with no obstacles "
-            f"{int((good[REFINED] < k_top).sum())} targets have fewer than {k_top} good "
-            f"refined throws (QD {int((good['QD'] < k_top).sum())}), as "
+            f"refined throws land on their aim (the target, or beside the pedestal where no "
+            f"ball touches down clean), so they share its cells: on {shared[REFINED][0]:.1%} "
+            f"of (target, map) pairs (mean over rates) a cell every one of a target's good "
+            f"throws (clean, within {tau:g} m with no obstacles) touches is blocked and all of "
+            f"them fail together, which bounds its SuccessesProportion at k = {s.ks[k_low]} by "
+            f"{shared[REFINED][1]:.3f} (measured {refined[:, k_low, ti].mean():.3f}); QD's "
+            f"landings scatter a few cm: {shared['QD'][0]:.1%}, bound "
+            f"{shared['QD'][1]:.3f} (measured {qd[:, k_low].mean():.3f}). At k = {k_top}: "
+            f"with no obstacles {int((good[REFINED] < k_top).sum())} targets have fewer than "
+            f"{k_top} good refined throws (QD {int((good['QD'] < k_top).sum())}), as "
             f"{1 - refined_free:.0%} of the retimable ones collide with the robot itself or "
             f"the floor (raw: no fcl filter)"
             + (f", and none is retimable and free at {_points(stuck)}" if len(stuck) else ""),

@@ -223,7 +223,7 @@ def run(ctx: Context) -> dict:
                 fast,
                 config,
                 GAP_SEED,
-                f"flow@{ctx.refiner_digest}",
+                f"flow@{ctx.sampler_digests['flow']}@{ctx.refiner_digest}",
                 f"stack@{stack_code_digest()}",
             ],
         )

@@ -41,6 +41,32 @@ def test_successes_proportion_counts_targets_with_k_hits():
     )
 
 
+def test_shared_cells_bound_what_one_blocked_cell_takes_from_a_target():
+    """Target 0's three good throws all pass cell 0; target 1 has no good throw. One map
+    blocks cell 0, the other cell 1 (one throw's own): only the first takes target 0's."""
+    from types import SimpleNamespace
+
+    from gpn_hil.experiments.occlusion import shared_cells
+
+    targets = np.array([[1.0, 0.0], [2.0, 0.0]])
+    touched = np.zeros((6, 4), dtype=bool)
+    touched[:3, 0] = True  # target 0's throws share cell 0
+    touched[[0, 1, 2], [1, 2, 3]] = True  # and each has a cell of its own
+    landing = np.repeat(targets, 3, axis=0) + 0.01
+    outcomes = SimpleNamespace(
+        touched=touched,
+        clean=np.array([True] * 3 + [False] * 3),
+        errors=lambda aims: np.linalg.norm(landing - aims, axis=-1),
+    )
+    ctx = SimpleNamespace(settings=SimpleNamespace(throws=3), targets=targets)
+    pool = SimpleNamespace(outcomes=outcomes, shape=(2, 3))
+    masks = np.array([[True, False, False, False], [False, True, False, False]])
+    blocked, bound = shared_cells(ctx, pool, 0.2, [masks])
+    assert (blocked, bound) == (0.25, 0.25)
+    # Out of τ, target 0 has no good throw either: nothing shared, nothing to bound.
+    assert shared_cells(ctx, pool, 0.001, [masks]) == (0.0, 0.0)
+
+
 def test_planner_choice_takes_the_first_passing_by_predicted_error():
     error = np.array([[0.5, 0.1, 0.3, 0.2]])
     passes = np.array([[True, False, True, True]])

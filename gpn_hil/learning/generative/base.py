@@ -29,7 +29,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -40,6 +40,9 @@ from tqdm import tqdm
 from gpn_hil.files import write_atomic
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.policy import policy_lower_upper, validate_policies
+
+if TYPE_CHECKING:  # imported where first used: it brings numba and the collision geometry
+    from gpn_hil.planning.refine import CandidateRefiner
 
 CHECKPOINT_FORMAT = "gpn-hil/gpn-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -636,8 +639,8 @@ class PolicySampler(ABC):
             was trained (`trained_with_projection`); True on a model trained without it is
             guidance at sampling time; False on one trained with it shows the raw proposals.
             Where a ball cannot touch down on the condition clear of the robot's own pedestal,
-            the projection lands it at the nearest point where it can
-            (`CandidateRefiner.touchdown`, as refinement aims), not into the pedestal.
+            the projection lands it at a point beside it where it can
+            (`CandidateRefiner.touchdown`, where refinement aims too), not into the pedestal.
     """
 
     config_type: ClassVar[type[FamilyConfig]]
@@ -649,7 +652,7 @@ class PolicySampler(ABC):
         self.area = LandingArea.from_dict(meta["area"])
         self.project = self.trained_with_projection if project is None else project
         self._projection: Any = None
-        self._refiner: Any = None  # for its touchdown points, made on the first projection
+        self._refiner: CandidateRefiner | None = None  # its touchdown points (made on first use)
 
     @property
     def trained_with_projection(self) -> bool:
@@ -663,9 +666,10 @@ class PolicySampler(ABC):
         from gpn_hil.planning.refine import CandidateRefiner
         from gpn_hil.throw.landing_projection import LandingProjection
 
-        if self._projection is None:
-            self._projection = LandingProjection(BaxterModel(), dtype=torch.float64)
-            self._refiner = CandidateRefiner(BaxterModel())
+        if self._projection is None or self._refiner is None:
+            robot = BaxterModel()
+            self._projection = LandingProjection(robot, dtype=torch.float64)
+            self._refiner = CandidateRefiner(robot)
         aims = np.repeat([self._refiner.touchdown(c) for c in conditions], n, axis=0)
         projected = self._projection(torch.as_tensor(policies), torch.as_tensor(aims))
         return np.clip(projected.numpy(), self.normalizer.policy_low, self.normalizer.policy_high)
