@@ -33,9 +33,9 @@ from gpn_hil.learning.generative import load_sampler
 from gpn_hil.learning.generative.base import LandingArea, PolicySampler
 from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_cells, robot_keep_out
 from gpn_hil.planning import planner, refine, refine_kernels
-from gpn_hil.robot import geometry
+from gpn_hil.robot import geometry, kinematics
 from gpn_hil.robot.baxter import BaxterModel
-from gpn_hil.throw import landing_projection, torch_model
+from gpn_hil.throw import landing_projection, policy, torch_model
 
 # Methods sampled from a distribution, in the order they are reported. "GPN+R" is the GPN's
 # samples refined onto the target, clear of known obstacles and of the robot's own body
@@ -57,10 +57,12 @@ def _code_digest(*modules) -> str:
 def sampler_digest(sampler: PolicySampler) -> str:
     """What a generative model's samples depend on beyond its checkpoint: the sampling code and
     its family's, and where it projects, the landing projection, the torch model it runs on
-    and the touchdown points it aims at (the refiner and the robot geometry behind them)."""
+    (with the arm's kinematics and the policy's layout) and the touchdown points it aims at
+    (the refiner and the robot geometry behind them). The robot's model and configuration are
+    every stage's input, the emulator's too: a change there needs the cache cleared."""
     modules = [generative_base, sys.modules[type(sampler).__module__]]
     if sampler.project:
-        modules += [landing_projection, torch_model, refine, geometry]
+        modules += [landing_projection, torch_model, kinematics, policy, refine, geometry]
     return _code_digest(*modules)
 
 

@@ -67,6 +67,19 @@ def test_shared_cells_bound_what_one_blocked_cell_takes_from_a_target():
     assert shared_cells(ctx, pool, 0.001, [masks]) == (0.0, 0.0)
 
 
+def test_a_sampler_digest_follows_what_its_samples_run_through():
+    """The same model sampled through the landing projection runs more code (the projection,
+    the touchdown points) than without: its stage keys differ; loading it again changes none."""
+    from gpn_hil import shipped
+    from gpn_hil.experiments.context import sampler_digest
+    from gpn_hil.learning.generative import load_sampler
+
+    plain, projected = (load_sampler(shipped.FLOW, project=p) for p in (False, True))
+    assert sampler_digest(plain) != sampler_digest(projected)
+    assert sampler_digest(projected) == sampler_digest(load_sampler(shipped.FLOW, project=True))
+    assert sampler_digest(load_sampler(shipped.GPN_FEASIBLE)) != sampler_digest(projected)
+
+
 def test_planner_choice_takes_the_first_passing_by_predicted_error():
     error = np.array([[0.5, 0.1, 0.3, 0.2]])
     passes = np.array([[True, False, True, True]])
