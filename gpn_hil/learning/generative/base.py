@@ -20,6 +20,7 @@ that client code is identical whichever family a checkpoint holds:
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import io
 import itertools
@@ -629,6 +630,15 @@ def checked_conditions(conditions: npt.ArrayLike, n: int) -> np.ndarray:
     return conditions
 
 
+@functools.cache
+def _touchdown_refiner() -> CandidateRefiner:
+    """The default refiner, whose touchdown points every projecting sampler aims at: built
+    once per process (about a second: the robot's hulls and fold limits), not per sampler."""
+    from gpn_hil.planning.refine import CandidateRefiner
+
+    return CandidateRefiner(BaxterModel())
+
+
 class PolicySampler(ABC):
     """Draws policies for landing points from a trained model of any family.
 
@@ -652,7 +662,6 @@ class PolicySampler(ABC):
         self.area = LandingArea.from_dict(meta["area"])
         self.project = self.trained_with_projection if project is None else project
         self._projection: Any = None
-        self._refiner: CandidateRefiner | None = None  # its touchdown points (made on first use)
 
     @property
     def trained_with_projection(self) -> bool:
@@ -663,14 +672,12 @@ class PolicySampler(ABC):
     def _project(self, policies: np.ndarray, conditions: np.ndarray, n: int) -> np.ndarray:
         """(M·n, 15) policies, n per condition in order, moved by `LandingProjection`
         (float64) onto the (M, 2) conditions' touchdown points."""
-        from gpn_hil.planning.refine import CandidateRefiner
         from gpn_hil.throw.landing_projection import LandingProjection
 
-        if self._projection is None or self._refiner is None:
-            robot = BaxterModel()
-            self._projection = LandingProjection(robot, dtype=torch.float64)
-            self._refiner = CandidateRefiner(robot)
-        aims = np.repeat([self._refiner.touchdown(c) for c in conditions], n, axis=0)
+        if self._projection is None:
+            self._projection = LandingProjection(BaxterModel(), dtype=torch.float64)
+        touchdown = _touchdown_refiner().touchdown
+        aims = np.repeat([touchdown(c) for c in conditions], n, axis=0)
         projected = self._projection(torch.as_tensor(policies), torch.as_tensor(aims))
         return np.clip(projected.numpy(), self.normalizer.policy_low, self.normalizer.policy_high)
 
