@@ -445,7 +445,7 @@ def _report(outcome: ArmCommandOutcome) -> int:
 def _up(args: argparse.Namespace) -> int:
     from gpn_hil.drivers import BACKENDS
     from gpn_hil.hil.stack import DaemonError, local_stack
-    from gpn_hil.interface.lifecycle import stop_on_signals
+    from gpn_hil.interface.lifecycle import stop_on_signals, wait_until_stopped
 
     stop = stop_on_signals()
     try:
@@ -491,7 +491,7 @@ def _up(args: argparse.Namespace) -> int:
             if args.console:
                 print(f"console: http://127.0.0.1:{args.console_port} (open it in a browser)")
             print(f"try: gpn-hil throw --target 1.0 -0.8 --connect {args.endpoint}", flush=True)
-            stop.wait()
+            wait_until_stopped(stop)
     except (DaemonError, ConnectionError) as exc:  # a daemon did not come up; a map refused
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -566,7 +566,7 @@ def _demo(args: argparse.Namespace) -> int:
 def _record(args: argparse.Namespace) -> int:
     from gpn_hil.hil.recording import Recorder
     from gpn_hil.interface.bus import open_client_session
-    from gpn_hil.interface.lifecycle import stop_on_signals
+    from gpn_hil.interface.lifecycle import stop_on_signals, wait_until_stopped
 
     stop = stop_on_signals()
     printing = threading.Lock()
@@ -580,7 +580,7 @@ def _record(args: argparse.Namespace) -> int:
     with open_client_session(args.connect, args.listen) as session:
         recorder = Recorder(session, args.out, on_first=first)
         print(f"recording every contract key to {args.out}; Ctrl-C stops", flush=True)
-        stop.wait(args.duration)
+        wait_until_stopped(stop, args.duration)
         path = recorder.close()
     total = sum(recorder.counts.values())
     print(f"wrote {path}: {total} messages on {len(recorder.counts)} keys")

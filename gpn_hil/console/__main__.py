@@ -14,7 +14,7 @@ from gpn_hil.interface.bus import (
     add_endpoint_arguments,
     open_client_session,
 )
-from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals
+from gpn_hil.interface.lifecycle import configure_logging, stop_on_signals, wait_until_stopped
 
 # The console is a viewer: where it shares a machine with the planner and the arm driver, they
 # come first (what a page open costs the stack: benchmarks/console_speed.py, docs/stack.md).
@@ -109,7 +109,7 @@ def serve(args: argparse.Namespace) -> int:
             return 2
         with console:
             print(f"console ready at {console.url} (Ctrl-C stops it)", flush=True)
-            stop.wait()
+            wait_until_stopped(stop)
     return 0
 
 

@@ -97,16 +97,28 @@ def endpoint_in_use(endpoint: str) -> bool:
     return False
 
 
-def declare_publisher(session: zenoh.Session, key: str, **options) -> zenoh.Publisher:
-    """A publisher on `key` that blocks instead of dropping when `key` is an event key
-    (`messages.EVENT_KEYS`: commands, answers, events), and drops stale samples otherwise; the
-    e-stop also goes at real-time priority, express."""
+def _qos(key: str, options: dict) -> dict:
+    """`options` with the key's delivery policy filled in where the caller left it open."""
     if key in messages.EVENT_KEYS:
         options.setdefault("congestion_control", zenoh.CongestionControl.BLOCK)
     if key == messages.ESTOP_KEY:  # ahead of throws and frames in every queue, unbatched
         options.setdefault("priority", zenoh.Priority.REAL_TIME)
         options.setdefault("express", True)
-    return session.declare_publisher(key, **options)
+    return options
+
+
+def declare_publisher(session: zenoh.Session, key: str, **options) -> zenoh.Publisher:
+    """A publisher on `key` that blocks instead of dropping when `key` is an event key
+    (`messages.EVENT_KEYS`: commands, answers, events), and drops stale samples otherwise; the
+    e-stop also goes at real-time priority, express."""
+    return session.declare_publisher(key, **_qos(key, options))
+
+
+def put(session: zenoh.Session, key: str, payload: bytes, **options) -> None:
+    """One put on `key` with `declare_publisher`'s policy for it. A plain `session.put` drops
+    under congestion whatever the key: a throw put that way on a loaded machine can vanish in
+    the router, and no refusal and no result ever say so."""
+    session.put(key, payload, **_qos(key, options))
 
 
 def declare_exact_subscriber(

@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Protocol
 
 # How long a daemon that was asked to stop waits for zenoh to close its session.
@@ -29,6 +30,28 @@ def stop_on_signals() -> threading.Event:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     return stop
+
+
+# How often a process waiting to be stopped wakes to run a signal's handler.
+STOP_POLL_S = 0.2
+
+
+def wait_until_stopped(stop: threading.Event, timeout_s: float | None = None) -> bool:
+    """Block until `stop` is set or `timeout_s` has passed (None: no limit); whether it was set.
+
+    In short waits, not one: CPython runs a signal's Python handler on the main thread only,
+    and a signal the kernel hands to another of the process's threads (zenoh's runtime starts
+    a dozen) does not wake a main thread asleep in one lock wait (python/cpython#85300). A
+    router asleep in `stop.wait()` was seen still running 20 s after its SIGINT on a loaded CI
+    machine.
+    """
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while True:
+        left = STOP_POLL_S if deadline is None else min(STOP_POLL_S, deadline - time.monotonic())
+        if stop.wait(max(left, 0.0)):
+            return True
+        if deadline is not None and time.monotonic() >= deadline:
+            return False
 
 
 def freeze_startup_heap() -> None:

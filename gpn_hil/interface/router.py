@@ -15,7 +15,7 @@ import sys
 
 import zenoh
 
-from gpn_hil.interface.lifecycle import close_or_exit, stop_on_signals
+from gpn_hil.interface.lifecycle import close_or_exit, stop_on_signals, wait_until_stopped
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
             f"gpn-hil router on {', '.join(args.listen) or 'the configured endpoints'}: ready",
             flush=True,
         )
-        stop.wait()
+        wait_until_stopped(stop)
     finally:
         close_or_exit(session)
     return 0

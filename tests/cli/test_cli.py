@@ -90,13 +90,21 @@ def test_a_partial_run_refuses_to_write_the_committed_report(
 
 @pytest.mark.stack
 def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
-    # Seed 1: the first throws at target 2 meet the wall (at seed 0, the default, the first
-    # one clears it), so the demo shows the evidence it infers.
+    # Seed 1: the first throw at target 2 meets the wall (at seed 0, the default, the first
+    # one clears it), so the demo shows the evidence it infers. That throw's gripper touches
+    # the wall (pybullet contact, the same every run); what the tracker makes of the later
+    # balls that meet the wall's top edge, blocked or lost behind it, turns on the emulated
+    # cameras' frame phase against the throw's start, which is the wall clock's: either may
+    # come (one CI run printed no "ball blocked"). tests/hil/test_hil_stack.py picks seeds
+    # whose ball meets the wall.
     result = _run("demo", "--fast", "--out", str(tmp_path), "--seed", "1")
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert result.stdout.count("hit on attempt") == 3
-    assert "ball blocked" in result.stdout
-    assert "candidates out of the blocked region at" in result.stdout
+    out = result.stdout
+    assert result.returncode == 0, out + result.stderr
+    assert out.count("hit on attempt") == 3, out
+    target2 = out.split("\ntarget 2:")[1].split("\ntarget 3:")[0]
+    assert "attempt  1: robot collision" in target2, out
+    assert "obstacle evidence:" in target2, out
+    assert "candidates out of the keep-out region" in target2, out
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
         "target1.png",
         "target2.png",

@@ -21,13 +21,14 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from gpn_hil import shipped
 from gpn_hil.hil.operator import Operator
 from gpn_hil.hil.stack import free_port, local_stack, running, wait_for, wait_until_matched
 from gpn_hil.interface import messages, ros1
 from gpn_hil.interface.arm import throw_command
-from gpn_hil.interface.bus import open_session
+from gpn_hil.interface.bus import open_session, put
 from gpn_hil.interface.conformance import check_driver
 from gpn_hil.interface.requests import AttemptOutcome, RequestStatus
 from gpn_hil.interface.ros1 import baxter_keys
@@ -159,7 +160,13 @@ class _Status:
 
 
 def _inject(session, fault: str) -> None:
-    session.put(FAULTS_KEY, json.dumps({"joint_states": fault}).encode())
+    # Blocking, as every command goes: a dropped injection reads as a driver that ignored it.
+    put(
+        session,
+        FAULTS_KEY,
+        json.dumps({"joint_states": fault}).encode(),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )
 
 
 def _heartbeat_until(heartbeat, condition, timeout: float) -> bool:
@@ -184,7 +191,7 @@ def test_bad_joint_states_fault_the_driver_and_nothing_is_sent(backend, model, t
     # pace out of a test about joint-state faults.
     with robot_and_driver(backend, None, tmp_path, driver_args=["--watchdog", "30"]) as (
         session,
-        _,
+        driver,
         _,
     ):
         status = _Status(session, command_key)
@@ -204,10 +211,14 @@ def test_bad_joint_states_fault_the_driver_and_nothing_is_sent(backend, model, t
                     30,
                 ), (fault, status.latest)
                 before = status.latest.rejected
-                session.put(
-                    messages.THROW_KEY, messages.encode(throw_command(1, trajectory, release))
+                put(
+                    session,
+                    messages.THROW_KEY,
+                    messages.encode(throw_command(1, trajectory, release)),
                 )
-                assert wait_for(lambda b=before: status.latest.rejected > b, 30)
+                assert wait_for(lambda b=before: status.latest.rejected > b, 30), (
+                    f"{fault}: {status.latest}\n" + "\n".join(driver.log[-30:])
+                )
                 assert "fault" in status.latest.reason
                 _inject(session, "normal")
                 assert wait_for(lambda: status.latest.state == "idle", 30), fault
@@ -216,7 +227,7 @@ def test_bad_joint_states_fault_the_driver_and_nothing_is_sent(backend, model, t
             assert status.commands == 0
             # Mid-throw: once the throw's first commands arrive, the states stop; the throw ends
             # with the reason and nothing more is sent.
-            session.put(messages.THROW_KEY, messages.encode(throw_command(2, trajectory, release)))
+            put(session, messages.THROW_KEY, messages.encode(throw_command(2, trajectory, release)))
             assert _heartbeat_until(heartbeat, lambda: status.commands, 30), "it never started"
             _inject(session, "silent")
             assert _heartbeat_until(heartbeat, lambda: status.results, 60)
@@ -469,7 +480,7 @@ def test_home_cli_brings_a_stopped_arm_back(model, tmp_path):
             assert wait_for(lambda: status.latest is not None and status.latest.state == "idle")
             # Heartbeats until the arm is seen away from the start pose, then none: the
             # watchdog stops the throw there.
-            session.put(messages.THROW_KEY, messages.encode(throw_command(3, trajectory, release)))
+            put(session, messages.THROW_KEY, messages.encode(throw_command(3, trajectory, release)))
             moved = _heartbeat_until(heartbeat, lambda: off_start() > 0.02, 30)
             assert moved, f"it never moved: {status.latest}\n" + "\n".join(driver.log[-30:])
             assert wait_for(lambda: bool(status.results), 30)

@@ -100,7 +100,9 @@ class Flusher:
     def flush(self, user: str) -> None:
         assert user != "driver"
         token = f"flush {user} {next(_tokens)}".encode()
-        self.sessions[user].put(messages.ESTOP_KEY, token)
+        self.sessions[user].put(
+            messages.ESTOP_KEY, token, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         assert self.estops.received(token), self.estops.values
 
     def only_tokens_arrived(self) -> bool:
@@ -126,12 +128,17 @@ def _refused(
     assert wait_until_matched(sessions[entitled[0]], key, TIMEOUT_S)
     for user, expressions in forbidden.items():
         for expression in expressions:
-            sessions[user].put(expression, f"{user} on {expression}".encode())
+            # Blocking: a put dropped on the way would pass for one the router refused.
+            sessions[user].put(
+                expression,
+                f"{user} on {expression}".encode(),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
         flusher.flush(user)
     assert flusher.only_tokens_arrived(), flusher.estops.values
     expected = [user.encode() for user in entitled]
     for user in entitled:
-        sessions[user].put(key, user.encode())
+        sessions[user].put(key, user.encode(), congestion_control=zenoh.CongestionControl.BLOCK)
     assert inbox.received(*expected), inbox.values
     got = [value for value in inbox.values if not value.startswith(b"flush ")]
     assert sorted(got) == sorted(expected)
@@ -302,7 +309,7 @@ def test_the_operator_reads_the_status_streams(sessions: dict[str, zenoh.Session
     inboxes |= {key: Inbox(sessions, "admin", key) for key in shared}
     for key, sender in (streams | shared).items():
         assert wait_until_matched(sessions[sender], key, TIMEOUT_S), key
-        sessions[sender].put(key, sender.encode())
+        sessions[sender].put(key, sender.encode(), congestion_control=zenoh.CongestionControl.BLOCK)
     for key, sender in (streams | shared).items():
         assert inboxes[key].received(sender.encode()), key
 

@@ -1,12 +1,16 @@
 """What every daemon does at start and at its end: the heap it built is left out of later
-collections; a session that will not close does not keep it from exiting."""
+collections; a SIGINT stops it whichever thread the kernel hands the signal to; a session that
+will not close does not keep it from exiting."""
 
 from __future__ import annotations
 
 import gc
+import signal
 import subprocess
 import sys
 import weakref
+
+import pytest
 
 from gpn_hil.interface.lifecycle import freeze_startup_heap
 
@@ -22,6 +26,49 @@ class Session:
 close_or_exit(Session(), timeout_s={timeout_s}, code=0)
 print("went on after the close")
 """
+
+
+# A daemon's wait for its stop, with the one thing that decides which thread takes a SIGINT
+# made certain: the main thread blocks it, so the kernel gives it to another thread (as it may
+# give it to one of zenoh's), which runs only CPython's C-level handler.
+WAITING = """
+import signal, sys, threading
+from gpn_hil.interface.lifecycle import stop_on_signals, wait_until_stopped
+
+stop = stop_on_signals()
+other = threading.Thread(target=threading.Event().wait, daemon=True)
+other.start()  # it keeps SIGINT unblocked: a thread starts with its creator's mask
+signal.pthread_sigmask(signal.SIG_BLOCK, {{signal.SIGINT}})
+print("waiting", flush=True)
+{wait}
+print("stopped", flush=True)
+"""
+
+
+def waiting(wait: str) -> subprocess.Popen[str]:
+    process = subprocess.Popen(
+        [sys.executable, "-c", WAITING.format(wait=wait)], stdout=subprocess.PIPE, text=True
+    )
+    assert process.stdout is not None and process.stdout.readline() == "waiting\n"
+    process.send_signal(signal.SIGINT)
+    return process
+
+
+def test_a_sigint_taken_by_another_thread_still_stops_the_wait() -> None:
+    process = waiting("wait_until_stopped(stop)")
+    out, _ = process.communicate(timeout=120)  # a hang guard: it stops in about 0.2 s
+    assert process.returncode == 0 and out == "stopped\n", (process.returncode, out)
+
+
+def test_a_plain_event_wait_misses_that_sigint() -> None:
+    # Why the daemons poll: one lock wait is never woken by a signal another thread took.
+    process = waiting("stop.wait()")
+    try:
+        with pytest.raises(subprocess.TimeoutExpired):
+            process.communicate(timeout=2)
+    finally:
+        process.kill()
+        process.wait()
 
 
 class Node:
