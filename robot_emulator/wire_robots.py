@@ -40,7 +40,8 @@ status). Closing the gripper at rest after a throw puts a new ball in it (the op
 one).
 
 Faults for tests, on `emulator/faults` (JSON {"joint_states": ...}): "normal", "silent" (stop
-publishing), "nan" (NaN positions), "renamed" (a wrong joint name).
+publishing), "nan" (NaN positions), "renamed" (a wrong joint name), "stale" and "future" (states
+stamped `FAULT_STAMP_OFFSET_S` behind or ahead of the robot's clock).
 
 With a reality gap (`--reality-gap`, as the in-process emulator's) the impersonated robot
 differs from the ideal emulator as a real one does, so the whole stack can be measured where
@@ -104,7 +105,8 @@ MAX_PENDING_COMMANDS = 1000
 # Baxter's position speed ratio until a client sets one (baxter_interface's
 # Limb.set_joint_position_speed: "The default ratio is 0.3").
 BAXTER_DEFAULT_SPEED_RATIO = 0.3
-_FAULTS = ("normal", "silent", "nan", "renamed")
+_FAULTS = ("normal", "silent", "nan", "renamed", "stale", "future")
+FAULT_STAMP_OFFSET_S = 5.0  # how far a "stale" or "future" joint state's stamp is off
 
 
 class _Declared(Protocol):
@@ -192,6 +194,11 @@ class WireRobot(ABC):
         if self.fault == "nan":
             return np.full_like(q, np.nan), qd
         return q, qd
+
+    def state_stamp(self, now: float) -> float:
+        """The stamp a joint state taken at `now` goes out with (`fault` applied)."""
+        offset = {"stale": -FAULT_STAMP_OFFSET_S, "future": FAULT_STAMP_OFFSET_S}
+        return now + offset.get(self.fault, 0.0)
 
     def _phase(self) -> int:
         if self.run.held:
@@ -514,7 +521,7 @@ class EmulatedBaxter(WireRobot):
             names[names.index("right_s0")] = "right_shoulder0"
         self._seq += 1
         msg = ros1.message_type(ros1.JOINT_STATE)(
-            header=ros1.header(now, "", self._seq),
+            header=ros1.header(self.state_stamp(now), "", self._seq),
             name=names,
             position=positions,
             velocity=velocities,
@@ -627,7 +634,8 @@ class EmulatedRos2ControlArm(WireRobot):
         names = list(self.joint_names)
         if self.fault == "renamed":
             names[0] = f"{names[0]}_renamed"
-        self._states.put(messages.encode(joint_state_msg(now, tuple(names), q, qd)))
+        stamp = self.state_stamp(now)
+        self._states.put(messages.encode(joint_state_msg(stamp, tuple(names), q, qd)))
 
 
 # The robots impersonated on their own wire, by the name of the driver backend that talks to

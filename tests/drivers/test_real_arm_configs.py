@@ -101,6 +101,9 @@ class _Clock:
     def monotonic(self) -> float:
         return self.now
 
+    def time(self) -> float:  # the wall clock, against which the stamps are judged
+        return self.now
+
     def sleep(self, seconds: float) -> None:
         self.now += seconds
 
@@ -109,20 +112,32 @@ def test_joint_feed_faults_and_recovers(monkeypatch):
     clock = _Clock()
     monkeypatch.setattr(joint_feed, "time", clock)
     arm = tuple(RIGHT_ARM_JOINTS)
-    feed = JointFeed(arm, timeout_s=0.1, expected=(*arm, "head_pan"))
+    feed = JointFeed(arm, timeout_s=0.1, expected=(*arm, "head_pan"), max_future_s=0.5)
     assert feed.fault() == "no joint states from the robot yet"
-    feed.update(1.0, [*arm, "head_pan"], np.arange(8.0), np.zeros(8))
+    feed.update(clock.now, [*arm, "head_pan"], np.arange(8.0), np.zeros(8))
     assert feed.fault() is None
     assert feed.latest()[1].tolist() == list(range(7))
     clock.sleep(0.01)
-    feed.update(1.01, list(arm), [0.0] * 6 + [np.nan], [])
+    feed.update(clock.now, list(arm), [0.0] * 6 + [np.nan], [])
     assert "NaN" in feed.fault()
     assert feed.latest()[1].tolist() == list(range(7))  # the last good state is kept
     clock.sleep(0.01)
-    feed.update(1.02, [*arm[:6], "right_w9"], np.zeros(7), [])
+    feed.update(clock.now, [*arm[:6], "right_w9"], np.zeros(7), [])
     assert "missing ['right_w2']" in feed.fault() and "unknown ['right_w9']" in feed.fault()
+    # Stamps: as old as the silence allowed, ahead of this clock, before the last good one.
+    last_good = feed.latest()[0]
+    for stamp, reason in (
+        (lambda: clock.now - 0.11, "stale: stamped 0.11 s ago"),
+        (lambda: clock.now + 0.6, "future-stamped: 0.60 s ahead"),
+        (lambda: last_good - 0.01, "went back in time: stamped 0.010 s before the last good"),
+    ):
+        clock.sleep(0.01)
+        feed.update(stamp(), list(arm), np.full(7, 2.0), np.zeros(7))
+        fault = feed.fault()
+        assert fault is not None and reason in fault, fault
+        assert feed.latest()[1].tolist() == list(range(7))
     clock.sleep(0.01)
-    feed.update(1.03, list(arm), np.ones(7), np.zeros(7))
+    feed.update(clock.now - 0.05, list(arm), np.ones(7), np.zeros(7))  # late, not stale
     assert feed.fault() is None
     clock.sleep(0.09)
     assert feed.fault() is None  # not yet silent for the timeout

@@ -203,6 +203,8 @@ def test_bad_joint_states_fault_the_driver_and_nothing_is_sent(backend, model, t
                 ("silent", "joint states stopped"),
                 ("nan", "NaN"),
                 ("renamed", "unexpected joint names"),
+                ("stale", "stale: stamped 5."),
+                ("future", "future-stamped: 5."),
             ):
                 _inject(session, fault)
                 # By its reason: a busy machine may add a passing fault of its own.
