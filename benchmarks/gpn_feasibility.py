@@ -14,7 +14,7 @@ leaves the robot's own body to python-fcl). Per model, the share of samples that
 - python-fcl finds free of collisions (of all samples), and the first collision pairs;
 - land within 1 cm of their aim by the forward model: the target, or where no ball touches
   down there clear of the robot's pedestal, the point beside it that the projection and
-  the refiner aim at (`CandidateRefiner.touchdown`; three of the grid's targets);
+  the refiner aim at (`gpn_hil.throw.touchdown`; three of the grid's targets);
 - pass all three ("good"), with the median flight diversity of the good ones per target.
 
 This is what the experiments' "why it differs" lines measure for the raw protocol.
@@ -81,7 +81,7 @@ def main() -> None:
     range_check = TorchRangeCheck(model, margin=0.0, dtype=torch.float64)
     with np.load(shipped.REPERTOIRE) as data:
         targets = target_grid(data["landing"], 5)
-    aims = np.repeat([refiner.touchdown(t) for t in targets], PER_TARGET, axis=0)
+    aims = np.repeat([refiner.touchdown_points.aim(t) for t in targets], PER_TARGET, axis=0)
     for path in args.checkpoint:
         sampler = load_sampler(
             path, project=True if args.project else None, sample_steps=args.sample_steps

@@ -35,7 +35,7 @@ from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_c
 from gpn_hil.planning import planner, refine, refine_kernels
 from gpn_hil.robot import geometry, kinematics
 from gpn_hil.robot.baxter import BaxterModel
-from gpn_hil.throw import landing_projection, policy, torch_model
+from gpn_hil.throw import landing_projection, policy, torch_model, touchdown
 
 # Methods sampled from a distribution, in the order they are reported. "GPN+R" is the GPN's
 # samples refined onto the target, clear of known obstacles and of the robot's own body
@@ -58,11 +58,12 @@ def sampler_digest(sampler: PolicySampler) -> str:
     """What a generative model's samples depend on beyond its checkpoint: the sampling code and
     its family's, and where it projects, the landing projection, the torch model it runs on
     (with the arm's kinematics and the policy's layout) and the touchdown points it aims at
-    (the refiner and the robot geometry behind them). The robot's model and configuration are
-    every stage's input, the emulator's too: a change there needs the cache cleared."""
+    (`gpn_hil.throw.touchdown` and the robot geometry behind them). The robot's model and
+    configuration are every stage's input, the emulator's too: a change there needs the cache
+    cleared."""
     modules = [generative_base, sys.modules[type(sampler).__module__]]
     if sampler.project:
-        modules += [landing_projection, torch_model, kinematics, policy, refine, geometry]
+        modules += [landing_projection, torch_model, kinematics, policy, touchdown, geometry]
     return _code_digest(*modules)
 
 

@@ -4,7 +4,7 @@ and where it is sparse.
 A repertoire lookup is only as good as the nearest stored throws; a generative model should
 interpolate. Targets are drawn from a seed, uniformly over the box of Experiment 1's grid where
 the repertoire lands (`LandingArea`, so nothing extrapolates) and a ball can touch down (not on
-or against the robot's own pedestal: `CandidateRefiner.touchdown` leaves them where they are),
+or against the robot's own pedestal: `TouchdownPoints.aim` leaves them where they are),
 and scored by their *sparsity*,
 the distance to the 10th nearest repertoire landing. The `heldout` targets of lowest sparsity
 form the dense part, the `heldout` of highest the sparse part. Each method's first `throws`
@@ -54,8 +54,8 @@ def heldout_targets(ctx: Context) -> dict[str, np.ndarray]:
     # The landing area's 10 cm cells, dilated by one, reach into the pedestal's footprint, where
     # no ball touches the floor: drawn there too, all 12 of the sparsest targets were on it, and
     # every method "missed" them by the distance to its faces.
-    refiner = ctx.refined.refiner
-    clear = np.array([np.allclose(refiner.touchdown(p), p) for p in points])
+    aim = ctx.refined.refiner.touchdown_points.aim
+    clear = np.array([np.allclose(aim(p), p) for p in points])
     points = points[~area.outside(points) & clear][:CANDIDATES]
     order = np.argsort(sparsity(landing, points), kind="stable")
     n = ctx.settings.heldout

@@ -202,7 +202,7 @@ class CandidatePlanner:
         Args:
             target: (2,) where the ball should land by the forward model, m; refined
                 candidates are moved onto it, or onto the nearest point beside it where a ball
-                can touch down clear of the robot's pedestal (`CandidateRefiner.touchdown`).
+                can touch down clear of the robot's pedestal (`TouchdownPoints.aim`).
             condition: (2,) what the generative model is asked for, m.
             obstacles: the known boxes (fcl-checked; the refinement steers clear of them).
             excluded: keys (`policy_key`) of candidates that failed; the ones that fail here

@@ -65,7 +65,7 @@ ruckig and python-fcl on the target with 5 rounds, against 5 without the lift, a
 
 A target where no ball can touch down (its centre within `touchdown_clearance` of the robot's
 pedestal, as at three of Experiment 1's grid targets) is refined toward the nearest point where
-one can (`CandidateRefiner.touchdown`); `Refinement.error` stays the distance to the target
+one can (`TouchdownPoints.aim`); `Refinement.error` stays the distance to the target
 asked for.
 
 These are proxies that only steer: python-fcl on ruckig's retimed trajectory stays the check
@@ -104,6 +104,7 @@ from gpn_hil.throw.policy import (
     VELOCITIES,
     policy_lower_upper,
 )
+from gpn_hil.throw.touchdown import TouchdownPoints
 
 # Chord directions closer than this (sine of the angle) to a box axis give no cross axis: the
 # box's face normals already separate such a chord.
@@ -140,7 +141,7 @@ class Refinement:
         error: (N,) distance from `landing` to the target, m.
         start_error: (N,) that distance before refinement, m.
         touchdown: (2,) where refinement aimed the landing, m: the target, unless a ball could
-            not touch down there clear of the robot's own body (`CandidateRefiner.touchdown`).
+            not touch down there clear of the robot's own body (`TouchdownPoints.aim`).
         clearance: (N,) smallest proxy distance between the ball (in flight or held) or the
             arm's spheres and any known box, m; negative where the proxy penetrates; +inf
             without obstacles. Refinement aims for at least the refiner's `margin`.
@@ -217,9 +218,6 @@ class _Hull:
         name: the link. normals: (K, 3) unit normals. offsets: (K,) supports, m: a point x is
             inside where normals x ≤ offsets. arm: (S,) whether the arm's sphere s may not touch
             it (the pairs the collision check reports). low, high: (3,) its bounding box, m.
-        side_normals, side_offsets: (J, 3), (J,) every face of the hull whose normal is within
-            60° of the floor's plane, unmerged: where a ball on the floor meets it
-            (`CandidateRefiner.touchdown`; a merged plane can stand 10 cm out from a face there).
     """
 
     name: str
@@ -228,8 +226,6 @@ class _Hull:
     arm: np.ndarray
     low: np.ndarray
     high: np.ndarray
-    side_normals: np.ndarray
-    side_offsets: np.ndarray
 
     def box_distance(self, points: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
         """(...) distance of spheres (centres (..., 3), radii broadcastable to (...)) from the
@@ -269,28 +265,18 @@ class _Hull:
 def _robot_body(model: BaxterModel, sphere_links: tuple[str, ...]) -> tuple[_Hull, ...]:
     """The static convex hulls of the robot's collision model (torso, pedestal)."""
     geometry = robot_geometry(model)
-    kinematics = geometry.kinematics
     hulls = []
-    for shape in geometry.shapes:
-        if shape.kind != "convex" or kinematics.driver[shape.link] >= 0:
-            continue
-        assert shape.vertices is not None  # every convex shape has its hull's vertices
-        pose = kinematics.link_pose(shape.link) @ shape.origin
-        world = shape.vertices @ pose[:3, :3].T + pose[:3, 3]
+    for name, world in geometry.static_hulls():
         normals, offsets = supporting_planes(world, _HULL_MERGE_DEG)
-        faces, supports = supporting_planes(world, 0.0)
-        side = np.linalg.norm(faces[:, :2], axis=1) > 0.5
-        checked = np.array([not geometry.is_allowed(link, shape.link) for link in sphere_links])
+        checked = np.array([not geometry.is_allowed(link, name) for link in sphere_links])
         hulls.append(
             _Hull(
-                shape.link,
+                name,
                 normals,
                 offsets,
                 checked,
                 world.min(axis=0),
                 world.max(axis=0),
-                faces[side],
-                supports[side],
             )
         )
     return tuple(hulls)
@@ -453,9 +439,9 @@ class CandidateRefiner:
             `Refinement.body_clearance` is +inf and the body is left to python-fcl).
         touchdown_clearance: how far beyond the ball's radius its centre must be from the
             robot's own torso and pedestal when it touches down, m: a target nearer is moved
-            out to that distance (`touchdown`). Two of Experiment 1's grid targets lie on the
-            line of the pedestal's back face: no refined GPN sample thrown at them was
-            fcl-free, and 9 and 10 of 10 were when thrown 6 cm out (a probe);
+            out to that distance (`gpn_hil.throw.touchdown`). Two of Experiment 1's grid
+            targets lie on the line of the pedestal's back face: no refined GPN sample thrown
+            at them was fcl-free, and 9 and 10 of 10 were when thrown 6 cm out (a probe);
             `benchmarks/gpn_feasibility.py --refine` measures the whole grid.
         lift_rounds: rounds of the arc lift and the landing steps for flights the null-space
             steps leave in a known box (0: none). On Experiment 4's wall, of 192 GPN samples
@@ -535,9 +521,9 @@ class CandidateRefiner:
         self._links = robot_geometry(model).kinematics
         self._link_axes = self._links.joint_axes  # (7, 3), each in its joint's frame
         self._sphere_driver, self._sphere_center, self._sphere_radius, covered = _arm_spheres(model)
-        # No ball touches down at the hulls (`touchdown`), whether or not they are steered by.
-        self._hulls = _robot_body(model, covered)
-        self._body = self._hulls if avoid_body else ()
+        self._body = _robot_body(model, covered) if avoid_body else ()
+        # No ball touches down at the hulls, whether or not they are steered by.
+        self.touchdown_points = TouchdownPoints(model, touchdown_clearance)
         # Per joint, a sphere bounding the spheres it moves (in its frame): a cheap first look.
         members = [self._sphere_driver == joint for joint in range(7)]
         group_center = np.array([self._sphere_center[m].mean(axis=0) for m in members])
@@ -1232,39 +1218,6 @@ class CandidateRefiner:
 
     # -- the whole ---------------------------------------------------------------------------
 
-    def touchdown(self, target: np.ndarray) -> np.ndarray:
-        """Where refinement aims the landing for `target`: the target itself, or, where a ball
-        touching down there (its centre one radius above the floor) would be within
-        `touchdown_clearance` of the robot's own pedestal, the point pushed out along the
-        floor across the hull's side face that is nearest by its plane, to that clearance. The
-        plane distance is a lower bound of the distance to the hull, so near its edges the
-        push can be a little longer than the least one.
-
-        Args:
-            target: (2,) m.
-
-        Returns:
-            (2,) m.
-        """
-        point = np.array([*np.asarray(target, float), self.ball_radius])
-        reach = self.ball_radius + self.touchdown_clearance
-        for _ in range(len(self._hulls) + 1):  # a push off one hull may land on another
-            pushed = False
-            for hull in self._hulls:
-                if hull.low[2] > reach:
-                    continue  # above a ball on the floor (the torso)
-                # Its sides only: a ball on the floor is never pushed out through the bottom.
-                faces = hull.side_normals @ point - hull.side_offsets
-                face = int(faces.argmax())
-                deficit = reach - float(faces[face])
-                if deficit > 0:
-                    across = hull.side_normals[face, :2]
-                    point[:2] += across * (deficit + 1e-6) / float(across @ across)
-                    pushed = True
-            if not pushed:
-                break
-        return point[:2]
-
     def refine(
         self,
         policies: np.ndarray,
@@ -1295,7 +1248,7 @@ class CandidateRefiner:
                 f"{target.shape}"
             )
         boxes = self._boxes(tuple(obstacles)) if obstacles else None
-        point = self.touchdown(target)
+        point = self.touchdown_points.aim(target)
         clipped = np.clip(start, self.lower, self.upper)
         refined, state, initial = self._land(clipped, point, self.iterations)
         start_off = np.linalg.norm(initial.landing - point, axis=1)

@@ -309,6 +309,18 @@ class RobotGeometry:
         """Whether contact between links a and b is allowed (not a self-collision)."""
         return a == b or (min(a, b), max(a, b)) in self.allowed
 
+    def static_hulls(self) -> tuple[tuple[str, np.ndarray], ...]:
+        """(link, (V, 3) world vertices, m) of every convex shape on a link no joint moves
+        (the torso, the pedestal), in URDF order."""
+        hulls = []
+        for shape in self.shapes:
+            if shape.kind != "convex" or self.kinematics.driver[shape.link] >= 0:
+                continue
+            assert shape.vertices is not None  # every convex shape has its hull's vertices
+            pose = self.kinematics.link_pose(shape.link) @ shape.origin
+            hulls.append((shape.link, shape.vertices @ pose[:3, :3].T + pose[:3, 3]))
+        return tuple(hulls)
+
 
 def _shape_transform(pose: np.ndarray, shape: CollisionShape) -> fcl.Transform:
     world = pose @ shape.origin

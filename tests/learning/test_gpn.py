@@ -219,11 +219,12 @@ def test_projection_as_flow_sampling_guidance(data, model, forward) -> None:
 
 def test_the_projection_lands_beside_the_pedestal_not_on_it(model, forward) -> None:
     """A ball touching down at the pedestal's back face would hit it: the projection aims
-    such a target at the refiner's touchdown point, 6.6 cm behind; elsewhere at the target."""
-    from gpn_hil.planning.refine import CandidateRefiner
+    such a target at its touchdown point (where the refiner aims), 6.6 cm behind; elsewhere
+    at the target."""
+    from gpn_hil.throw.touchdown import TouchdownPoints
 
     targets = np.array([[-0.50, -0.20], [1.2, -1.0]])
-    aims = np.array([CandidateRefiner(model).touchdown(t) for t in targets])
+    aims = np.array([TouchdownPoints(model).aim(t) for t in targets])
     assert 0.06 < np.linalg.norm(aims[0] - targets[0]) < 0.07
     np.testing.assert_array_equal(aims[1], targets[1])
     samples = load_sampler(shipped_data.GPN_FEASIBLE).sample(targets, 16, seed=0)

@@ -282,11 +282,12 @@ def test_a_target_at_the_pedestal_is_aimed_where_a_ball_can_touch_down(refiner, 
     # on it would touch the pedestal. Its touchdown point is pushed out behind the face, and
     # the refined throws land there, fcl-free.
     target = np.array((-0.50, -0.20))
-    point = refiner.touchdown(target)
+    aim = refiner.touchdown_points.aim
+    point = aim(target)
     reach = model.ball_radius + refiner.touchdown_clearance
     assert point[0] <= -0.50 - reach + 1e-3 and point[1] == pytest.approx(target[1])
-    np.testing.assert_array_equal(refiner.touchdown(point), point)  # clear: left where it is
-    np.testing.assert_array_equal(refiner.touchdown(np.array(TARGETS[0])), TARGETS[0])
+    np.testing.assert_array_equal(aim(point), point)  # clear: left where it is
+    np.testing.assert_array_equal(aim(np.array(TARGETS[0])), TARGETS[0])
     samples = load_sampler(shipped.GPN_PROJECTION).sample(target[None], 10, seed=0).policies[0]
     refined = refiner.refine(samples, target)
     np.testing.assert_array_equal(refined.touchdown, point)

@@ -42,8 +42,8 @@ from gpn_hil.files import write_atomic
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.policy import policy_lower_upper, validate_policies
 
-if TYPE_CHECKING:  # imported where first used: it brings numba and the collision geometry
-    from gpn_hil.planning.refine import CandidateRefiner
+if TYPE_CHECKING:  # imported where first used: it brings the collision geometry
+    from gpn_hil.throw.touchdown import TouchdownPoints
 
 CHECKPOINT_FORMAT = "gpn-hil/gpn-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -631,12 +631,12 @@ def checked_conditions(conditions: npt.ArrayLike, n: int) -> np.ndarray:
 
 
 @functools.cache
-def _touchdown_refiner() -> CandidateRefiner:
-    """The default refiner, whose touchdown points every projecting sampler aims at: built
-    once per process (about a second: the robot's hulls and fold limits), not per sampler."""
-    from gpn_hil.planning.refine import CandidateRefiner
+def _touchdown_points() -> TouchdownPoints:
+    """Where every projecting sampler aims, as the default refiner does: built once per process
+    (the robot's collision model), not per sampler."""
+    from gpn_hil.throw.touchdown import TouchdownPoints
 
-    return CandidateRefiner(BaxterModel())
+    return TouchdownPoints(BaxterModel())
 
 
 class PolicySampler(ABC):
@@ -650,7 +650,7 @@ class PolicySampler(ABC):
             guidance at sampling time; False on one trained with it shows the raw proposals.
             Where a ball cannot touch down on the condition clear of the robot's own pedestal,
             the projection lands it at a point beside it where it can
-            (`CandidateRefiner.touchdown`, where refinement aims too), not into the pedestal.
+            (`gpn_hil.throw.touchdown`, where refinement aims too), not into the pedestal.
     """
 
     config_type: ClassVar[type[FamilyConfig]]
@@ -676,8 +676,8 @@ class PolicySampler(ABC):
 
         if self._projection is None:
             self._projection = LandingProjection(BaxterModel(), dtype=torch.float64)
-        touchdown = _touchdown_refiner().touchdown
-        aims = np.repeat([touchdown(c) for c in conditions], n, axis=0)
+        aim = _touchdown_points().aim
+        aims = np.repeat([aim(c) for c in conditions], n, axis=0)
         projected = self._projection(torch.as_tensor(policies), torch.as_tensor(aims))
         return np.clip(projected.numpy(), self.normalizer.policy_low, self.normalizer.policy_high)
 
