@@ -25,11 +25,12 @@ the regions earlier such requests left in this daemon, until a `ClearEvidence` o
 planner/evidence/clear empties them (answered with an empty report, request_id ""). A clear that
 comes while a request is served takes effect after it.
 
-A malformed request, or one for a target outside the model's landing area, gets a result with
-"status": "error" and the reason; the daemon goes on. A driver that stops answering mid-throw
-ends the request with "driver not responding" (no waiting forever); the next request tries
-again. Every request gets exactly one result, even when the planner fails inside ("error",
-"internal error: ...").
+A malformed request, one for a target outside the model's landing area, or one whose τ no
+throw can meet (a target at the pedestal, where the planner aims beside it: `RetryLoop.run`),
+gets a result with "status": "error" and the reason; the daemon goes on. A driver that stops
+answering mid-throw ends the request with "driver not responding" (no waiting forever); the
+next request tries again. Every request gets exactly one result, even when the planner fails
+inside ("error", "internal error: ...").
 
 A `CancelRequest` on planner/cancel ends its request: no further attempt, and a throw in flight
 loses its heartbeat, so the driver's watchdog holds the arm within 0.25 s; the result says
@@ -354,6 +355,18 @@ class PlannerDaemon:
                     f"request {request.request_id!r}: target {list(request.target)} is outside "
                     "the area the model was trained on (nothing there to sample); it covers "
                     + self.sampler.area.describe(target)
+                )
+            points = self.planner.touchdown_points
+            aim = points.aim(target)
+            beside = float(np.linalg.norm(aim - target))
+            if beside > request.tolerance:
+                # Every attempt would land there and miss: the loop plans for that point.
+                raise RequestError(
+                    f"request {request.request_id!r}: no throw can land within τ = "
+                    f"{request.tolerance:g} m of {list(request.target)}: a ball touching down "
+                    f"there touches the robot's pedestal, and the nearest point the planner "
+                    f"aims at ({points.clearance * 100:g} cm clear of it) is "
+                    f"({aim[0]:.3f}, {aim[1]:.3f}), {beside * 100:.1f} cm away"
                 )
         except Exception as exc:  # RequestError, or a bug: either way the request is answered
             if not isinstance(exc, RequestError):

@@ -15,9 +15,12 @@
 
 `RetryLoop` runs attempts until the ball lands within τ or the budget is spent. Beyond the paper,
 it learns from what the tracker saw: after a miss with an observed landing ℓ, the next condition
-is c + (target − ℓ), capped at `max_shift` per attempt. The model is asked for the throw that
+is c + (target − ℓ), capped at `max_shift` per attempt (at a target where no ball touches down
+clear of the pedestal, "target" is the point beside it that the refiner aims at, and c stays
+where a ball can touch down: `RetryLoop.run`). The model is asked for the throw that
 would land where the last one should have; a model that is off by a steady amount in some
-region is corrected within an attempt or two. `adapt=False` keeps c = target (the paper). A
+region is corrected within an attempt or two. `adapt=False` keeps c = target (the paper), or the
+point beside it. A
 refining planner puts every candidate onto the point it plans for, which would undo the shift,
 so the loop then plans for c as well: the forward model aims where the world was seen to need.
 
@@ -56,6 +59,7 @@ from gpn_hil.planning.evidence import Evidence
 from gpn_hil.planning.refine import CandidateRefiner
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
+from gpn_hil.throw.touchdown import TouchdownPoints
 
 logger = logging.getLogger(__name__)
 
@@ -154,6 +158,11 @@ class CandidatePlanner:
         rounds: sampling rounds before giving up on a condition.
         refine: refine the sampled candidates (`CandidateRefiner`) before ordering them;
             False plans with the model's candidates as sampled.
+
+    Attributes:
+        touchdown_points: where a ball can touch down clear of the robot's pedestal (the
+            refiner's, when it refines): `RetryLoop` aims there, and the planner daemon refuses
+            a target farther than τ from every such point.
     """
 
     def __init__(
@@ -173,6 +182,9 @@ class CandidatePlanner:
         # without (benchmarks/hil_latency.py --requests 100, one session), while the flow
         # model's refined candidates were 89.6 % fcl-free against 83.2 %.
         self.refiner = CandidateRefiner(model, avoid_body=False) if refine else None
+        self.touchdown_points = (
+            self.refiner.touchdown_points if self.refiner is not None else TouchdownPoints(model)
+        )
         self.forward = ForwardModel(model)
         self.retimer = ThrowRetimer(model)
         self._checkers: OrderedDict[tuple, CollisionChecker] = OrderedDict()
@@ -397,12 +409,23 @@ class RetryLoop:
 
     def run(self, report: Callable[[Attempt], None] = lambda attempt: None) -> bool:
         """True on a hit. `report` is called with every attempt as it finishes (after the
-        evidence has learnt from it)."""
+        evidence has learnt from it).
+
+        The loop plans for the target's touchdown point (`CandidatePlanner.touchdown_points`):
+        the target, or where no ball touches down there clear of the pedestal, the nearest
+        point beside it where one does. Misses shift the condition by how far they landed
+        from that point, and a shifted condition is kept where a ball can touch down. (Shifted
+        by the miss from the target, a pedestal target's condition went 8.6 cm deeper into the
+        pedestal every miss while the aim pushed it back out, until the third attempt was
+        aimed across its side face and missed by 28 cm.) The error and τ are the target's.
+        """
         target = np.asarray(self.target, float)
-        condition = target.copy()
+        aim_at = self.planner.touchdown_points.aim
+        goal = aim_at(target)
+        condition = goal.copy()
         correction = self.correction if self.adapt else None
         if correction is not None and len(correction):
-            condition = self._corrected(target)
+            condition = aim_at(self._corrected(goal))
         excluded: set[bytes] = set()
         rng = np.random.default_rng(self.seed)
         if self.evidence is None:
@@ -412,7 +435,7 @@ class RetryLoop:
             if self.cancelled():
                 return False
             refined = self.planner.refiner is not None
-            aim = condition if refined or correction is not None else target
+            aim = condition if refined or correction is not None else goal
             plan = self.planner.plan(aim, condition, self.obstacles, excluded, rng, evidence)
             if plan is None:
                 inferred = len(evidence) if evidence is not None else 0
@@ -472,11 +495,11 @@ class RetryLoop:
             if outcome == AttemptOutcome.DRIVER_LOST or self.cancelled():
                 return False
             if correction is not None and outcome == AttemptOutcome.MISS and observed is not None:
-                condition = self._corrected(target)
+                condition = aim_at(self._corrected(goal))
             elif self.adapt and outcome == AttemptOutcome.MISS and observed is not None:
-                shift = target - np.asarray(observed, float)
+                shift = goal - np.asarray(observed, float)
                 norm = np.linalg.norm(shift)
                 if norm > self.max_shift:
                     shift *= self.max_shift / norm
-                condition = condition + shift
+                condition = aim_at(condition + shift)
         return False

@@ -284,6 +284,38 @@ def test_with_refinement_misses_shift_the_aim_until_a_hit(make_loop, make_planne
     np.testing.assert_allclose(second.condition, TARGET - bias, atol=0.01)
 
 
+def test_at_the_pedestal_the_loop_plans_beside_it_and_never_shifts_into_it(
+    make_loop, make_planner, sampler
+):
+    # A grid target on the line of the pedestal's back face, in a world that lands every throw
+    # 2 cm farther out and 5 cm to the side. The loop plans for the touchdown point 6.6 cm
+    # behind the face, and a shift from there stays out of the pedestal. Shifted from the
+    # target instead (measured before, the shipped flow model, τ = 5 cm), the condition went
+    # 8.6 cm deeper every miss (x −0.50, −0.41, −0.33), and the third attempt was aimed across
+    # the pedestal's side face, at (−0.33, −0.48), and missed by 28 cm.
+    target = np.array([-0.49959373, -0.19647203])
+    planner = make_planner(sampler, refine=True)
+    aim = planner.touchdown_points.aim
+    goal = aim(target)
+    assert np.linalg.norm(goal - target) == pytest.approx(0.066, abs=1e-3)
+    loop = make_loop(
+        ScriptedRobot(then=lands_off_by((-0.02, 0.05))),
+        planner,
+        target=target,
+        tolerance=0.05,
+        max_attempts=4,
+    )
+    assert loop.run() is False
+    conditions = np.array([a.condition for a in loop.attempts])
+    np.testing.assert_array_equal(conditions[0], goal)
+    # The side step is corrected; the step outward cannot be, the ball would touch the face.
+    np.testing.assert_allclose(conditions[1:], [goal + np.array([0.0, -0.05])] * 3, atol=0.01)
+    for condition in conditions:
+        np.testing.assert_array_equal(aim(condition), condition)  # where a ball touches down
+    errors = np.array([a.error_m for a in loop.attempts])
+    np.testing.assert_allclose(errors[1:], np.hypot(0.066 + 0.02, 0.0), atol=0.01)
+
+
 # -- RetryLoop -----------------------------------------------------------------------------------
 
 
@@ -329,7 +361,7 @@ def test_without_adapt_the_condition_stays_the_target(make_loop, sampler) -> Non
 
 @pytest.mark.parametrize(
     ("offset", "step"),
-    [((2.0, 0.0), (-0.5, 0.0)), ((1.2, -1.6), (-0.3, 0.4))],
+    [((2.0, 0.0), (-0.5, 0.0)), ((-1.2, 1.6), (0.3, -0.4))],
     ids=["along-x", "diagonal"],
 )
 def test_the_condition_shift_is_capped_at_max_shift(make_loop, offset, step) -> None:
