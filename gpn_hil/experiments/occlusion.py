@@ -158,17 +158,29 @@ def claims(ctx: Context, tables: dict, all_masks: list[np.ndarray]) -> list[Clai
     curve = {m: table.mean(axis=(0, 1)) for m, table in raw.items()}
     planner = tables[PLANNER]
     best = max(planner, key=lambda m: planner[m][:, :, ti].mean())
-    # At the lowest occlusion rate: the share of targets with one hit within τ (k = 1).
-    open_hits = {m: raw[m][0, 0, ti] for m in raw}
+    # Why the raw protocol's k = 1 falls short, per method: targets with no good throw at all,
+    # and maps that block a cell every good throw of a target touches (`shared_cells`).
+    shared = {m: shared_cells(ctx, ctx.pool(m), tau, all_masks) for m in (REFINED, "GPN", "QD")}
+    good = {m: _good_throws(ctx, ctx.pool(m), tau).sum(axis=1) for m in (REFINED, "GPN", "QD")}
+    none_good = {m: float((good[m] == 0).mean()) for m in good}
+    k_top = s.ks[k_high]
     # Of the GPN's raw throws, the share ruckig retimes and python-fcl finds free.
     feasibility = gpn_feasibility(ctx)
     gpn_good = feasibility["retimed_share"] * feasibility["free_share_of_retimed"]
-    why_accuracy = (
-        f"accuracy, not diversity, decides here: even at {s.occlusion_rates[0]:.0%} occlusion "
-        f"only {open_hits['GPN']:.0%} of targets get one GPN throw within {tau:g} m "
-        f"({1 - gpn_good:.0%} of its raw throws leave the joint range or collide with "
-        "the robot itself, Experiment 1), while QD's lookup lands within a few cm with 10 "
-        "throws of different styles, so a map rarely blocks all of them"
+    why_k1 = (
+        f"two losses bound it at k = {s.ks[k_low]}: targets with no good raw throw (clean and "
+        f"within {tau:g} m with no obstacles; GPN {none_good['GPN']:.0%} of targets, QD "
+        f"{none_good['QD']:.0%}), and (target, map) pairs where a cell every good throw of the "
+        f"target touches is blocked (GPN {shared['GPN'][0]:.1%}, QD {shared['QD'][0]:.1%}, mean "
+        f"over rates): GPN at most {shared['GPN'][1]:.3f} (measured "
+        f"{gpn[:, k_low].mean():.3f}), QD at most {shared['QD'][1]:.3f} (measured "
+        f"{qd[:, k_low].mean():.3f})"
+    )
+    why_k_high = (
+        f"at k = {k_top} a target needs {k_top} good throws: {int((good['GPN'] < k_top).sum())} "
+        f"of {len(ctx.targets)} targets have fewer from the GPN (QD "
+        f"{int((good['QD'] < k_top).sum())}), as {1 - gpn_good:.0%} of its raw throws leave the "
+        "joint range or collide with the robot itself (Experiment 1)"
     )
     rows = [
         Claim(
@@ -183,7 +195,7 @@ def claims(ctx: Context, tables: dict, all_masks: list[np.ndarray]) -> list[Clai
             f"mean over rates: GPN {gpn[:, k_low].mean():.2f}, QD {qd[:, k_low].mean():.2f}, "
             f"flow {raw['flow'][:, k_low, ti].mean():.2f}",
             bool(gpn[:, k_low].mean() > qd[:, k_low].mean()),
-            why_accuracy,
+            why_k1,
         ),
         Claim(
             f"at k = {s.ks[k_high]} QD is slightly better than the GPN, both low (QD about 10 %)",
@@ -210,7 +222,7 @@ def claims(ctx: Context, tables: dict, all_masks: list[np.ndarray]) -> list[Clai
                 f"GPN ahead at {wins} of {len(above)} τ values; at τ={tau:g}: GPN "
                 f"{curve['GPN'][ti]:.2f}, QD {curve['QD'][ti]:.2f}",
                 wins == len(above),
-                why_accuracy,
+                why_k_high,
             )
         )
     refined = raw[REFINED]
@@ -222,11 +234,6 @@ def claims(ctx: Context, tables: dict, all_masks: list[np.ndarray]) -> list[Clai
     free = pool.checks.free.reshape(pool.shape)[:, : s.throws] & executable
     refined_free = float(free.sum() / max(executable.sum(), 1))
     stuck = ctx.targets[~free.any(axis=1)]
-    # Why k = 1 falls short: the share of maps where one blocked cell takes every good throw
-    # of a target at once; and why k = 9 does: targets with fewer good throws than that.
-    shared = {m: shared_cells(ctx, ctx.pool(m), tau, all_masks) for m in (REFINED, "QD")}
-    good = {m: _good_throws(ctx, ctx.pool(m), tau).sum(axis=1) for m in (REFINED, "QD")}
-    k_top = s.ks[k_high]
     rows.append(
         Claim(
             f"(this stack's target) GPN + refinement: SuccessesProportion(k = {s.ks[k_low]}, "

@@ -17,12 +17,12 @@
 it learns from what the tracker saw: after a miss with an observed landing ℓ, the next condition
 is c + (target − ℓ), capped at `max_shift` per attempt (at a target where no ball touches down
 clear of the pedestal, "target" is the point beside it that the refiner aims at, and c stays
-where a ball can touch down: `RetryLoop.run`). The model is asked for the throw that
-would land where the last one should have; a model that is off by a steady amount in some
-region is corrected within an attempt or two. `adapt=False` keeps c = target (the paper), or the
-point beside it. A
-refining planner puts every candidate onto the point it plans for, which would undo the shift,
-so the loop then plans for c as well: the forward model aims where the world was seen to need.
+where a ball can touch down: `RetryLoop.run`). The model is asked for the throw that would land
+where the last one should have; a model that is off by a steady amount in some region is
+corrected within an attempt or two. `adapt=False` keeps c = target (the paper), or the point
+beside it. A refining planner puts every candidate onto the point it plans for, which would
+undo the shift, so the loop then plans for c as well: the forward model aims where the world
+was seen to need.
 
 Beyond that, a session can learn across requests (`LandingCorrection`, passed to every loop of
 the session like `Evidence`): it keeps every landed throw's (predicted, observed) landing and,
