@@ -87,6 +87,10 @@ FAULTS_KEY = "emulator/faults"
 STATE_PERIOD_S = 0.01  # joint states at 100 Hz
 TRUTH_PERIOD_S = 0.01  # ground truth in 10 ms batches
 REST_SPEED = 0.05  # m/s: a landed ball slower than this is at rest
+# s after the ball first touches something before the clock may catch up while it still moves:
+# the tracker confirms a stop in the air within 0.06 s, and a ball stopped 1.4 m up falls for
+# 0.53 s (`_clock_may_jump`).
+SETTLE_AFTER_CONTACT_S = 0.6
 MIN_COMMAND_GAP_S = 0.001  # closer commands give no velocity estimate (800 Hz is 1.25 ms)
 # How the emulated Baxter makes joint targets of position commands between commands. Which
 # Baxter's controller does is not published; the two bound it. "step" is the command itself
@@ -208,6 +212,18 @@ class WireRobot(ABC):
             return messages.BALL_AT_REST
         return messages.BALL_FLYING
 
+    def _clock_may_jump(self, phase: int) -> bool:
+        """Whether the emulator's clock may be moved up to the wall clock now: not while the ball
+        flies freely (its stamps would jump and its flight would not be ballistic in them), nor
+        in the `SETTLE_AFTER_CONTACT_S` after it first touches something (the tracker reads a
+        stop in the air, and the fall after it, from those stamps). After that a ball that
+        rolls on, with no rolling friction, would hold the clock back until the next ball, and
+        the joint states with it: a driver takes states that old as stale."""
+        if phase != messages.BALL_FLYING:
+            return True
+        touched = self.run.landing_time
+        return touched is not None and self.run.t - touched > SETTLE_AFTER_CONTACT_S
+
     def _flush_truth(self) -> None:
         batch = self._batch
         if not batch["times"]:
@@ -264,9 +280,8 @@ class WireRobot(ABC):
             lag = stamp - time.time()
             if lag > 0:
                 time.sleep(lag)
-            elif lag < -0.05 and phase != messages.BALL_FLYING:
-                # Fell behind (a loaded machine): do not try to catch up. Never in flight: the
-                # ball's stamps would jump and its flight would not be ballistic in them.
+            elif lag < -0.05 and self._clock_may_jump(phase):
+                # Fell behind (a loaded machine): do not try to catch up.
                 start = time.time() - self.run.t
         self._flush_truth()
 

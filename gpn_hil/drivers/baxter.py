@@ -69,7 +69,8 @@ class BaxterConfig:
             clipped to the joints' velocity limits).
         gripper_id: the gripper's hardware id (EndEffectorState.id on
             /robot/end_effector/<limb>_gripper/state; 65538 for the electric gripper).
-        state_timeout_s: joint states silent this long are a fault (Baxter sends 100 Hz).
+        state_timeout_s: joint states silent this long, or stamped this long ago, are a fault
+            (Baxter sends 100 Hz; `JointFeed`).
         startup_timeout_s: how long connecting waits for the first joint states.
         return_speed: share of the limits used to drive home after a throw.
         position_speed_ratio: the share of each joint's maximum speed Baxter may use in

@@ -23,8 +23,8 @@ class JointFeed:
 
     The stamps are the robot's clock, so this needs the two clocks synchronised to well within
     `timeout_s` (NTP, as Rethink's set-up of a Baxter and its workstation asks). Why the age
-    matters: a velocity loop of gain K closed on states τ old, ẋ = −K·x(t − τ), oscillates
-    without bound once Kτ > π/2 (0.31 s at the Baxter driver's `velocity_gain` of 5 /s).
+    matters: a velocity loop of gain K closed on states τ old, ẋ = −K·x(t − τ), is unstable
+    once Kτ > π/2 (0.31 s at the Baxter driver's `velocity_gain` of 5 /s).
 
     Args:
         arm_joints: the robot's names of the 7 arm joints, in the planner's order
@@ -73,9 +73,9 @@ class JointFeed:
             qd = np.asarray(velocities, float)[index] if len(velocities) else np.zeros(7)
             if not (np.isfinite(q).all() and np.isfinite(qd).all() and math.isfinite(stamp)):
                 problem = "the robot reports NaN or infinite joint states"
-            else:
+        with self._lock:  # the stamp is judged against the last good state it would replace
+            if problem is None:
                 problem = self._stamp_problem(stamp)
-        with self._lock:
             self.messages += 1
             self._received = time.monotonic()
             self._problem = problem
@@ -83,8 +83,8 @@ class JointFeed:
                 self._state = (stamp, q, qd)
 
     def _stamp_problem(self, stamp: float) -> str | None:
-        with self._lock:
-            previous = None if self._state is None else self._state[0]
+        """Why a state stamped `stamp` cannot be used (the lock held), or None."""
+        previous = None if self._state is None else self._state[0]
         problem = stamp_problem(stamp, time.time(), self.timeout_s, self.max_future_s)
         if problem is not None:
             return f"the robot's joint states are {problem}"

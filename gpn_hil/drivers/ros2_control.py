@@ -60,7 +60,8 @@ class Ros2ControlConfig:
         hold_s: time_from_start of the hold point when stopping.
         loop_hz: how often the driver checks the monitor and the joint states.
         point_period_s: spacing of the trajectory points sent, s.
-        state_timeout_s: joint states silent this long are a fault.
+        state_timeout_s: joint states silent this long, or stamped this long ago, are a fault
+            (`JointFeed`).
         startup_timeout_s: how long connecting waits for joint states and the description.
         return_speed: share of the limits used to drive home after a throw.
         expected_joints: every name /joint_states may carry (None: any, as long as the arm's

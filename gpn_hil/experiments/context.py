@@ -162,13 +162,13 @@ class Context:
                 ("flow", self.flow),
             )
         }
-        # What a refined method's results depend on beyond the inputs: the code of the refiner
-        # and its compiled kernels, of the geometry module its body proxies are built with, of
-        # the sampler that refines the GPN's draws and of the planner that refines for the live
-        # retry loop, so that a change to any of them is recomputed (the robot's URDF is the
-        # emulator's too).
+        # What a refined method's results depend on beyond the inputs: the code of the refiner,
+        # its compiled kernels and its touchdown points, of the geometry module its body
+        # proxies are built with, of the sampler that refines the GPN's draws and of the
+        # planner that refines for the live retry loop, so that a change to any of them is
+        # recomputed (the robot's URDF is the emulator's too).
         self.refiner_digest = _code_digest(
-            refine, refine_kernels, geometry, refined_sampler, planner
+            refine, refine_kernels, touchdown, geometry, refined_sampler, planner
         )
         self.sampler_digests = {
             name: sampler_digest(sampler)

@@ -202,7 +202,7 @@ def claims(ctx: Context, tables: dict, all_masks: list[np.ndarray]) -> list[Clai
             f"mean over rates: QD {qd[:, k_high].mean():.2f}, GPN {gpn[:, k_high].mean():.2f}",
             bool(qd[:, k_high].mean() >= gpn[:, k_high].mean() and qd[:, k_high].mean() < 0.3),
             f"QD is ahead, but not low: its {s.throws} nearest throws all land within a few cm "
-            "(Experiment 1), so most targets keep enough unblocked ones",
+            f"(Experiment 1), so most targets keep enough unblocked ones; {why_k_high}",
         ),
     ]
     if zero:
@@ -222,7 +222,7 @@ def claims(ctx: Context, tables: dict, all_masks: list[np.ndarray]) -> list[Clai
                 f"GPN ahead at {wins} of {len(above)} τ values; at τ={tau:g}: GPN "
                 f"{curve['GPN'][ti]:.2f}, QD {curve['QD'][ti]:.2f}",
                 wins == len(above),
-                why_k_high,
+                f"the mean over k is set at both ends; {why_k1}; {why_k_high}",
             )
         )
     refined = raw[REFINED]

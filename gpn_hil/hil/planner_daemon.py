@@ -25,8 +25,8 @@ the regions earlier such requests left in this daemon, until a `ClearEvidence` o
 planner/evidence/clear empties them (answered with an empty report, request_id ""). A clear that
 comes while a request is served takes effect after it.
 
-A malformed request, one for a target outside the model's landing area, or one whose τ no
-throw can meet (a target at the pedestal, where the planner aims beside it: `RetryLoop.run`),
+A malformed request, one for a target outside the model's landing area, or one whose τ the
+planner's aim cannot meet (a target at the pedestal, where it aims beside it: `RetryLoop.run`),
 gets a result with "status": "error" and the reason; the daemon goes on. A driver that stops
 answering mid-throw ends the request with "driver not responding" (no waiting forever); the
 next request tries again. Every request gets exactly one result, even when the planner fails
@@ -362,11 +362,12 @@ class PlannerDaemon:
             if beside > request.tolerance:
                 # Every attempt would land there and miss: the loop plans for that point.
                 raise RequestError(
-                    f"request {request.request_id!r}: no throw can land within τ = "
+                    f"request {request.request_id!r}: the planner aims no throw within τ = "
                     f"{request.tolerance:g} m of {list(request.target)}: a ball touching down "
-                    f"there touches the robot's pedestal, and the nearest point the planner "
-                    f"aims at ({points.clearance * 100:g} cm clear of it) is "
-                    f"({aim[0]:.3f}, {aim[1]:.3f}), {beside * 100:.1f} cm away"
+                    f"there touches the robot's pedestal, so it aims at "
+                    f"({aim[0]:.3f}, {aim[1]:.3f}), {points.clearance * 100:g} cm clear of the "
+                    f"pedestal and {beside * 100:.1f} cm from the target (ask for τ ≥ "
+                    f"{beside:.3f} m)"
                 )
         except Exception as exc:  # RequestError, or a bug: either way the request is answered
             if not isinstance(exc, RequestError):

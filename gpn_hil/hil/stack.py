@@ -207,9 +207,11 @@ def local_stack(
     settings = dict(driver_config or {})
     if BACKENDS[backend].wire_robot:
         # The "robot" here is the pybullet emulation on this same host, whose 100 Hz joint
-        # states a busy machine can hold up for longer than the 0.1 s after which a real arm's
-        # silence is a fault; a wider window keeps the stack from faulting on this host's load.
-        # The fault itself is tested with the robot really falling silent.
+        # states a busy machine can hold up, or stamp behind the wall clock (its clock waits
+        # while its ball flies), for longer than the 0.1 s after which a real arm's states are
+        # silent or stale; a wider window keeps the stack from faulting on this host's load.
+        # The faults themselves are tested with the robot really falling silent or stamping
+        # seconds off.
         settings.setdefault("state_timeout_s", EMULATED_ROBOT_STATE_TIMEOUT_S)
     elif reality_gap not in (None, False):
         settings["reality_gap"] = reality_gap

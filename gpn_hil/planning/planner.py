@@ -162,7 +162,7 @@ class CandidatePlanner:
     Attributes:
         touchdown_points: where a ball can touch down clear of the robot's pedestal (the
             refiner's, when it refines): `RetryLoop` aims there, and the planner daemon refuses
-            a target farther than τ from every such point.
+            a request whose target is farther than τ from its touchdown point.
     """
 
     def __init__(

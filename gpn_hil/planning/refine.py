@@ -104,7 +104,7 @@ from gpn_hil.throw.policy import (
     VELOCITIES,
     policy_lower_upper,
 )
-from gpn_hil.throw.touchdown import TouchdownPoints
+from gpn_hil.throw.touchdown import DEFAULT_CLEARANCE, TouchdownPoints
 
 # Chord directions closer than this (sine of the angle) to a box axis give no cross axis: the
 # box's face normals already separate such a chord.
@@ -469,7 +469,7 @@ class CandidateRefiner:
         arm_phases: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0),
         avoid_body: bool = True,
         lift_rounds: int = 5,
-        touchdown_clearance: float = 0.03,
+        touchdown_clearance: float = DEFAULT_CLEARANCE,
     ) -> None:
         if iterations < 1 or clearance_iterations < 0 or flight_segments < 1 or lift_rounds < 0:
             raise ValueError(
@@ -487,7 +487,7 @@ class CandidateRefiner:
         self.iterations, self.tolerance, self.damping = iterations, tolerance, damping
         self.max_step, self.margin, self.range_margin = max_step, margin, range_margin
         self.body_margin = body_margin
-        self.lift_rounds, self.touchdown_clearance = lift_rounds, touchdown_clearance
+        self.lift_rounds = lift_rounds
         self.clearance_iterations, self.clearance_step = clearance_iterations, clearance_step
         # The chain of `ArmKinematics.joint_steps` with each joint's Rodrigues terms folded into
         # constants, as `gpn_hil.throw.torch_model` does: T_i Rot(a_i, q) = F_i + sin q F_i K_i

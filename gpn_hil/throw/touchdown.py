@@ -6,8 +6,10 @@ ball on the floor), the ball touches the robot, and no throw at that point is co
 two of Experiment 1's grid targets lie on the line of the pedestal's back face and one beside
 its side face. `TouchdownPoints.aim` moves such a target out along the floor to where a ball
 can touch down (6.6 cm behind the back face, 2.4 cm beside the side face, for those three),
-and leaves every other target where it is. The refiner aims its landing steps there, and the
-landing projection its samples (`gpn_hil.planning.refine`, `gpn_hil.learning.generative.base`).
+and leaves every other target where it is. The refiner aims its landing steps there, the
+landing projection its samples, and the retry loop its attempts; the planner daemon refuses a
+τ smaller than the point's distance from the target (`gpn_hil.planning.refine`,
+`gpn_hil.learning.generative.base`, `gpn_hil.planning.planner`, `gpn_hil.hil.planner_daemon`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ from gpn_hil.robot.geometry import robot_geometry, supporting_planes
 
 # A face counts as a side where its normal is within 60° of the floor's plane.
 _SIDE_NORMAL_XY = 0.5
+# How far beyond the ball's radius its centre is kept from a hull, m (`CandidateRefiner`'s
+# `touchdown_clearance` says why 3 cm).
+DEFAULT_CLEARANCE = 0.03
 
 
 @dataclass(frozen=True)
@@ -49,7 +54,7 @@ class TouchdownPoints:
         ValueError: a negative clearance.
     """
 
-    def __init__(self, model: BaxterModel, clearance: float = 0.03) -> None:
+    def __init__(self, model: BaxterModel, clearance: float = DEFAULT_CLEARANCE) -> None:
         if clearance < 0:
             raise ValueError(f"clearance must be at least 0 m, got {clearance}")
         self.clearance = clearance

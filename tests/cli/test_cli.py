@@ -101,6 +101,7 @@ def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
     out = result.stdout
     assert result.returncode == 0, out + result.stderr
     assert out.count("hit on attempt") == 3, out
+    assert "\ntarget 2:" in out and "\ntarget 3:" in out, out
     target2 = out.split("\ntarget 2:")[1].split("\ntarget 3:")[0]
     assert "attempt  1: robot collision" in target2, out
     assert "obstacle evidence:" in target2, out

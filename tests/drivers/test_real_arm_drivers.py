@@ -71,10 +71,10 @@ def robot_and_driver(backend: str, config: dict | None, tmp_path, robot_args=(),
 
     Two settings are made for a busy machine, not for the robot: the driver waits up to 30 s
     for the first joint states (a hang guard), and joint states count as stopped after 1 s of
-    silence rather than 0.1 s: the emulated robot is a Python process stepping physics in real
-    time, and on two loaded cores it misses its 100 Hz now and then (a throw "stopped: the
-    robot's joint states stopped: none for 0.11 s" was seen). Faults injected on purpose are
-    still seen, a second later.
+    silence (and as stale when stamped 1 s behind) rather than 0.1 s: the emulated robot is a
+    Python process stepping physics in real time, and on two loaded cores it misses its 100 Hz
+    now and then (a throw "stopped: the robot's joint states stopped: none for 0.11 s" was
+    seen). Faults injected on purpose are still seen, a second later.
     """
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     connect = ["--connect", endpoint]
@@ -203,8 +203,8 @@ def test_bad_joint_states_fault_the_driver_and_nothing_is_sent(backend, model, t
                 ("silent", "joint states stopped"),
                 ("nan", "NaN"),
                 ("renamed", "unexpected joint names"),
-                ("stale", "stale: stamped 5."),
-                ("future", "future-stamped: 5."),
+                ("stale", "stale: stamped "),
+                ("future", "future-stamped: "),
             ):
                 _inject(session, fault)
                 # By its reason: a busy machine may add a passing fault of its own.

@@ -135,7 +135,7 @@ def _request(**changes: object) -> bytes:
         # On the pedestal's back face: the planner aims 6.6 cm behind it, beyond τ.
         (
             _request(target=[-0.4996, -0.1965], tolerance=0.05),
-            "no throw can land within τ = 0.05 m",
+            "the planner aims no throw within τ = 0.05 m",
         ),
         (_request(request_id=None), "missing field(s) ['request_id']"),
         (_request(colour="red"), "unknown field(s) ['colour']"),

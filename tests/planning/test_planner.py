@@ -308,12 +308,14 @@ def test_at_the_pedestal_the_loop_plans_beside_it_and_never_shifts_into_it(
     assert loop.run() is False
     conditions = np.array([a.condition for a in loop.attempts])
     np.testing.assert_array_equal(conditions[0], goal)
-    # The side step is corrected; the step outward cannot be, the ball would touch the face.
+    # The side step is corrected; the step outward is not: the refiner aims no closer to the
+    # face than its 3 cm clearance beyond touching (a limit of the planner, not of the ball).
     np.testing.assert_allclose(conditions[1:], [goal + np.array([0.0, -0.05])] * 3, atol=0.01)
     for condition in conditions:
         np.testing.assert_array_equal(aim(condition), condition)  # where a ball touches down
     errors = np.array([a.error_m for a in loop.attempts])
-    np.testing.assert_allclose(errors[1:], np.hypot(0.066 + 0.02, 0.0), atol=0.01)
+    np.testing.assert_allclose(errors[0], np.hypot(0.066 + 0.02, 0.05), atol=0.01)
+    np.testing.assert_allclose(errors[1:], 0.086, atol=0.01)
 
 
 # -- RetryLoop -----------------------------------------------------------------------------------
@@ -361,6 +363,8 @@ def test_without_adapt_the_condition_stays_the_target(make_loop, sampler) -> Non
 
 @pytest.mark.parametrize(
     ("offset", "step"),
+    # Away from the robot: the other diagonal walks to (0.4, 0.3), where no ball touches down
+    # clear of the pedestal, and the loop keeps its condition out at (0.48, 0.3).
     [((2.0, 0.0), (-0.5, 0.0)), ((-1.2, 1.6), (0.3, -0.4))],
     ids=["along-x", "diagonal"],
 )

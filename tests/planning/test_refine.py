@@ -284,7 +284,7 @@ def test_a_target_at_the_pedestal_is_aimed_where_a_ball_can_touch_down(refiner, 
     target = np.array((-0.50, -0.20))
     aim = refiner.touchdown_points.aim
     point = aim(target)
-    reach = model.ball_radius + refiner.touchdown_clearance
+    reach = model.ball_radius + refiner.touchdown_points.clearance
     assert point[0] <= -0.50 - reach + 1e-3 and point[1] == pytest.approx(target[1])
     np.testing.assert_array_equal(aim(point), point)  # clear: left where it is
     np.testing.assert_array_equal(aim(np.array(TARGETS[0])), TARGETS[0])
