@@ -25,6 +25,12 @@ HEARTBEAT_PERIOD = 0.05
 # the result: a real arm's drive home comes first, and one that ends short is followed by more
 # moves (`gpn_hil.drivers.ros_arm.HOME_MOVES`, each from where the arm settled).
 RESULT_ALLOWANCE_S = 30.0
+# How long a throw waits for a driver whose latest status says "executing" to say "idle" before
+# it is refused: the driver sends "idle" before a throw's result, but the two come on
+# subscribers of their own, which zenoh-python calls on threads of their own, so the result can
+# be handled first, and the next throw read the stale "executing" (4 of 75 throws of one
+# Experiment 1r column were refused so, back to back). The driver's status goes out every 0.1 s.
+IDLE_WAIT_S = 2.0
 
 
 class DriverLostError(RuntimeError):
@@ -41,10 +47,13 @@ class ArmClient:
     Args:
         session: an open zenoh session.
         silence_s: a driver whose status has been silent this long is lost.
+        idle_wait_s: how long a throw waits for an executing driver to be idle
+            (`IDLE_WAIT_S`).
     """
 
-    def __init__(self, session, silence_s: float = 1.0) -> None:
+    def __init__(self, session, silence_s: float = 1.0, idle_wait_s: float = IDLE_WAIT_S) -> None:
         self.silence_s = silence_s
+        self.idle_wait_s = idle_wait_s
         self._lock = threading.Condition()
         self._status = None
         self._status_at = 0.0
@@ -98,10 +107,15 @@ class ArmClient:
         Raises:
             DriverLostError: no status for `2 × silence_s` before (a driver that has not said
                 anything yet is waited for that long), or `silence_s` during.
-            CommandRefusedError: the driver is not idle, or refused this command.
+            CommandRefusedError: the driver is not idle (executing for `idle_wait_s`), or
+                refused this command.
         """
         with self._lock:
             self._lock.wait_for(lambda: self._status is not None, 2 * self.silence_s)
+            self._lock.wait_for(
+                lambda: self._status is None or self._status.state != DriverState.EXECUTING,
+                self.idle_wait_s,
+            )
         status, silent = self.status()
         if status is None or silent > 2 * self.silence_s:
             raise DriverLostError(
