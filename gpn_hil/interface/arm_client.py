@@ -26,10 +26,12 @@ HEARTBEAT_PERIOD = 0.05
 # moves (`gpn_hil.drivers.ros_arm.HOME_MOVES`, each from where the arm settled).
 RESULT_ALLOWANCE_S = 30.0
 # How long a throw waits for a driver whose latest status says "executing" to say "idle" before
-# it is refused: the driver sends "idle" before a throw's result, but the two come on
-# subscribers of their own, which zenoh-python calls on threads of their own, so the result can
-# be handled first, and the next throw read the stale "executing" (4 of 75 throws of one
-# Experiment 1r column were refused so, back to back). The driver's status goes out every 0.1 s.
+# it is refused. The driver sends "idle" before a throw's result, yet the next throw can read a
+# stale "executing": the two come on subscribers of their own, which zenoh-python calls on
+# threads of their own, so the result can be handled first; and the driver's periodic status,
+# read before the "idle" one, can go out after it. (4 of 75 throws of one Experiment 1r column
+# were refused so, back to back; which of the two it was is not known.) The driver's status
+# goes out every 0.1 s.
 IDLE_WAIT_S = 2.0
 
 
