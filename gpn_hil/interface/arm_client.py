@@ -3,9 +3,10 @@
     client = ArmClient(session)
     execution = client.run(throw_id, trajectory, release_time)   # ExecutionResult message
 
-`run` checks that a driver is there and idle, sends the ThrowCommand, keeps the planner's
-heartbeat going at 20 Hz (the driver's watchdog holds the arm without it), and returns the
-driver's ExecutionResult for that throw. It never waits forever: a driver that goes silent
+`run` checks that a driver is there and idle (waiting up to `IDLE_WAIT_S` for one that says it
+is executing), sends the ThrowCommand, keeps the planner's heartbeat going at 20 Hz (the
+driver's watchdog holds the arm without it), and returns the driver's ExecutionResult for that
+throw. It never waits forever: a driver that goes silent
 mid-throw raises `DriverLostError`, and a command the driver refuses raises
 `CommandRefusedError` with the driver's reason.
 """

@@ -1,5 +1,6 @@
 """`ArmClient` against a stand-in driver on loopback zenoh: a stale "executing" status is waited
-out, and a driver that stays executing is refused with its state."""
+out, a driver that stays executing is refused after the wait, and a faulted or e-stopped one at
+once."""
 
 from __future__ import annotations
 
@@ -88,17 +89,37 @@ def throw(model):
 
 
 def test_a_throw_waits_for_an_executing_driver_to_say_idle(throw) -> None:
-    # The hang guard is long; the driver says "idle" 0.3 s after the throw is asked for.
     with driver_and_client("executing", idle_wait_s=120.0) as (driver, client):
-        threading.Timer(0.3, lambda: setattr(driver, "state", "idle")).start()
-        execution = client.run(7, throw.trajectory, throw.release_time)
+        results: list = []
+        running = threading.Thread(
+            target=lambda: results.append(client.run(7, throw.trajectory, throw.release_time))
+        )
+        running.start()
+        running.join(0.5)
+        assert running.is_alive() and driver.throws == []  # waiting, nothing sent
+        driver.state = "idle"
+        running.join(60)  # a hang guard
+        assert not running.is_alive()
+        (execution,) = results
         assert execution.throw_id == 7 and execution.outcome == "completed"
         assert driver.throws == [7]
 
 
-def test_a_driver_that_stays_executing_is_refused_and_nothing_is_sent(throw) -> None:
+def test_a_driver_that_stays_executing_is_refused_after_the_wait(throw) -> None:
     with driver_and_client("executing", idle_wait_s=0.3) as (driver, client):
+        asked = time.monotonic()
         with pytest.raises(CommandRefusedError, match="the driver is executing"):
             client.run(8, throw.trajectory, throw.release_time)
+        assert time.monotonic() - asked >= 0.3  # it waited
         time.sleep(0.2)  # a throw put before the refusal would have arrived by now
+        assert driver.throws == []
+
+
+@pytest.mark.parametrize("state", ["fault", "estop"])
+def test_a_faulted_or_stopped_driver_is_refused_without_the_wait(throw, state) -> None:
+    with driver_and_client(state, idle_wait_s=120.0) as (driver, client):
+        asked = time.monotonic()
+        with pytest.raises(CommandRefusedError, match=f"the driver is {state}"):
+            client.run(9, throw.trajectory, throw.release_time)
+        assert time.monotonic() - asked < 60  # not the 120 s an executing driver gets
         assert driver.throws == []
