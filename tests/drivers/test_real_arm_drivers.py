@@ -110,7 +110,15 @@ def _test_throw(model):
 @pytest.mark.parametrize("name", list(BACKENDS))
 def test_backend_conforms(name, model, tmp_path):
     backend, config = BACKENDS[name]
-    with robot_and_driver(backend, config, tmp_path) as (session, driver, _):
+    # The checker's heartbeats come from this (busy) test process: a CI run on two loaded cores
+    # saw them 0.26 s apart and the 0.25 s watchdog stop the valid throw. With 1 s their pace
+    # stays out of the check, and the watchdog check still sees a throw with none stopped
+    # (1 s into its 2.3 s).
+    with robot_and_driver(backend, config, tmp_path, driver_args=["--watchdog", "1"]) as (
+        session,
+        driver,
+        _,
+    ):
         report = check_driver(session, _test_throw(model), model)
     assert report.all_passed, f"\n{report}\ndriver's log, last lines:\n" + "\n".join(
         driver.log[-40:]
