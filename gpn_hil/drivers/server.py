@@ -209,6 +209,9 @@ class DriverServer:
         self.publish_status()
 
     def publish_status(self) -> None:
+        # Built and put under the lock: the periodic round's status, read before a change,
+        # could go out after the change's own, "executing" after "idle". (The status
+        # publisher drops rather than blocks, so the put never holds the lock for long.)
         with self._lock:
             msg = messages.message_type("gpn_hil_msgs/msg/DriverStatus")(
                 header=messages.header(time.time(), "base"),
@@ -218,7 +221,7 @@ class DriverServer:
                 throw_id=self.throw_id,
                 rejected=self.rejected,
             )
-        self._status.put(messages.encode(msg))
+            self._status.put(messages.encode(msg))
 
     def _publish_status_periodically(self) -> None:
         failing = False  # log a failing round once, not 10 times a second
