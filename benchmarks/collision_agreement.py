@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import time
 from collections import Counter
 
@@ -21,6 +22,7 @@ from tqdm import tqdm
 from gpn_hil.motion.collision import CollisionChecker
 from gpn_hil.motion.obstacles import OcclusionSettings, random_occlusion_map, robot_keep_out
 from gpn_hil.motion.retiming import RetimingRefusedError, ThrowRetimer
+from gpn_hil.orphans import exit_with_parent
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.policy import sample_valid_policies
 from robot_emulator.world import BaxterEmulator
@@ -84,7 +86,9 @@ def main() -> None:
         if len(policies) == args.plans:
             break
     start = time.perf_counter()
-    with mp.get_context("spawn").Pool(args.workers, initializer=_start_worker) as pool:
+    with mp.get_context("spawn").Pool(
+        args.workers, exit_with_parent, (os.getpid(), _start_worker)
+    ) as pool:
         rows = list(
             tqdm(
                 pool.imap(_compare, enumerate(policies), chunksize=4),

@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import time
 
 import numpy as np
 from tqdm import tqdm
 
 from gpn_hil.motion.trajectory import throw_trajectory
+from gpn_hil.orphans import exit_with_parent
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
 from gpn_hil.throw.policy import sample_valid_policies
@@ -65,7 +67,9 @@ def main() -> None:
     policies = sample_valid_policies(args.count, model, np.random.default_rng(args.seed))
     prediction = ForwardModel(model).predict(policies)
     start = time.perf_counter()
-    with mp.get_context("spawn").Pool(args.workers, initializer=_start_worker) as pool:
+    with mp.get_context("spawn").Pool(
+        args.workers, exit_with_parent, (os.getpid(), _start_worker)
+    ) as pool:
         outcomes = list(
             tqdm(
                 pool.imap(_execute, policies, chunksize=4),

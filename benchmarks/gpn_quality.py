@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,7 @@ from gpn_hil.learning.generative import load_sampler
 from gpn_hil.learning.qd_search import SearchConfig, throw_measures
 from gpn_hil.motion.collision import CollisionChecker
 from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
+from gpn_hil.orphans import exit_with_parent
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
 
@@ -142,7 +144,9 @@ def main() -> None:
     chosen["QD lookup"] = [
         policies[np.argsort(np.linalg.norm(landing - t, axis=1))[:10]] for t in targets
     ]
-    with mp.get_context("spawn").Pool(args.workers, initializer=start_emulator_worker) as pool:
+    with mp.get_context("spawn").Pool(
+        args.workers, exit_with_parent, (os.getpid(), start_emulator_worker)
+    ) as pool:
         results = [
             evaluate(label, per_target, targets, pool, model)
             for label, per_target in chosen.items()

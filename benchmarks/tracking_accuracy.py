@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 
 import numpy as np
 from tqdm import tqdm
 
 from gpn_hil import shipped
+from gpn_hil.orphans import exit_with_parent
 
 SETTINGS = {
     "120 Hz": {"rate_hz": 120.0},
@@ -101,7 +103,9 @@ def main() -> None:
     jobs = [(args.seed * 100_000 + i, policies[i]) for i in picks]
     rows = []
     with (
-        mp.get_context("spawn").Pool(args.workers, _start, (args.drag,)) as pool,
+        mp.get_context("spawn").Pool(
+            args.workers, exit_with_parent, (os.getpid(), _start, (args.drag,))
+        ) as pool,
         tqdm(total=args.throws, desc="throws", unit="throw") as bar,
     ):
         for row in pool.imap(_track, jobs):

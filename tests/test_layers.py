@@ -23,11 +23,12 @@ LOWER = {
     "gpn_hil.interface",
 }
 # Which layers each layer may import (besides itself). "gpn_hil" is the package's own small
-# root modules: files, shipped, provenance.
+# root modules: files, shipped, provenance, orphans.
 ALLOWED: dict[str, set[str]] = {
     "gpn_hil": set(),
-    # Engines run functions they are handed; they know nothing of what they run.
-    "gpn_hil.compute": set(),
+    # Engines run functions they are handed; they know nothing of what they run (their
+    # workers watch their parent with the root's gpn_hil.orphans).
+    "gpn_hil.compute": {"gpn_hil"},
     "gpn_hil.robot": {"gpn_hil"},
     "gpn_hil.throw": {"gpn_hil", "gpn_hil.robot"},
     "gpn_hil.motion": {"gpn_hil", "gpn_hil.robot", "gpn_hil.throw"},

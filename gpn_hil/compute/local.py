@@ -8,12 +8,14 @@ replace the worker, lose its task and wait for it forever.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from gpn_hil.compute.engine import Engine, EngineError, Result, Task
+from gpn_hil.orphans import exit_with_parent
 
 
 def _lost(exc: BrokenProcessPool) -> EngineError:
@@ -41,8 +43,12 @@ class LocalEngine(Engine):
                 "reserves no GPUs"
             )
         # spawn, not fork: pybullet and torch do not survive a fork of a process using them.
+        # Each worker exits when this process is gone, killed or not (gpn_hil.orphans).
         self._pool = ProcessPoolExecutor(
-            workers, mp_context=mp.get_context("spawn"), initializer=setup, initargs=setup_args
+            workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=exit_with_parent,
+            initargs=(os.getpid(), setup, setup_args),
         )
 
     def map(

@@ -33,6 +33,7 @@ import zenoh
 from gpn_hil.drivers import BACKENDS
 from gpn_hil.interface import messages
 from gpn_hil.interface.bus import endpoint_in_use, open_session
+from gpn_hil.orphans import supervised_environment
 
 
 def free_port() -> int:
@@ -87,7 +88,8 @@ def running(
     # here, not a reader thread that dies and leaves the process blocked on a full pipe.
     log = open(log_file, "a", buffering=1) if log_file is not None else contextlib.nullcontext()  # noqa: SIM115
     with log as sink:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # Supervised: it stops if this process dies without the SIGINT below (gpn_hil.orphans).
+        env = supervised_environment(dict(os.environ, PYTHONUNBUFFERED="1"))
         process = subprocess.Popen(
             [sys.executable, "-m", module, *args],
             stdout=subprocess.PIPE,

@@ -11,6 +11,8 @@ import threading
 import time
 from typing import Protocol
 
+from gpn_hil.orphans import take_supervisor, watch_parent
+
 # How long a daemon that was asked to stop waits for zenoh to close its session.
 CLOSE_TIMEOUT_S = 5.0
 
@@ -25,10 +27,18 @@ def configure_logging(verbose: bool) -> None:
 
 def stop_on_signals() -> threading.Event:
     """An event set by SIGINT or SIGTERM, so a daemon can close its zenoh session and exit 0
-    (with eclipse-zenoh 1.10 an interpreter that exits with a session open hangs)."""
+    (with eclipse-zenoh 1.10 an interpreter that exits with a session open hangs).
+
+    A daemon started by a supervisor (`gpn_hil.hil.stack.running`) also sets it when the
+    supervisor is gone (`gpn_hil.orphans`): a killed `gpn-hil up` or experiment leaves no
+    daemon behind, and a driver so stopped stops its arm.
+    """
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    supervisor = take_supervisor()
+    if supervisor is not None:
+        watch_parent(supervisor, stop.set)
     return stop
 
 

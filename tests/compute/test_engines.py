@@ -23,6 +23,7 @@ from gpn_hil.learning.collect import CollectConfig, collect, collect_on, start_e
 from gpn_hil.learning.episodes import EpisodeStore
 from gpn_hil.learning.qd_search import SearchConfig
 from tests.compute.conftest import require_ray
+from tests.processes import gone_within, is_running
 
 ROOT = Path(__file__).resolve().parents[2]
 # Small enough for the suite, big enough that both phases run many tasks on both workers.
@@ -35,6 +36,53 @@ TINY = CollectConfig(
         cells=(8, 8, 2, 2), emitters=2, gaussian_emitters=2, batch_size=16, iterations=10
     ),
 )
+
+
+# A job that owns a local engine of one worker, prints the worker's pid and waits to be killed.
+# The worker's own pid: os.readlink("/proc/self") run there.
+ENGINE_OWNER = """
+import os, time
+from gpn_hil.compute import EngineSpec
+engine = EngineSpec("local", workers=1).open()
+print(next(engine.map(os.readlink, ["/proc/self"])), flush=True)
+time.sleep(600)
+"""
+# The same with a bare process pool, as the engine was before its workers watched their owner.
+BARE_POOL_OWNER = """
+import multiprocessing as mp, os, time
+from concurrent.futures import ProcessPoolExecutor
+pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
+print(pool.submit(os.readlink, "/proc/self").result(), flush=True)
+time.sleep(600)
+"""
+
+
+def killed_owners_worker(owner: str) -> int:
+    """Start `owner`, SIGKILL it once its worker runs (no handler, no cleanup: as a killed
+    `gpn-hil experiment`), and return the worker's pid."""
+    process = subprocess.Popen([sys.executable, "-c", owner], stdout=subprocess.PIPE, text=True)
+    try:
+        assert process.stdout is not None
+        worker = int(process.stdout.readline())
+        assert is_running(worker)
+    finally:
+        process.kill()
+        process.wait()
+    return worker
+
+
+def test_a_killed_job_leaves_no_local_worker_running() -> None:
+    worker = killed_owners_worker(ENGINE_OWNER)
+    assert gone_within(worker, timeout_s=60), f"worker {worker} outlived its killed owner"
+
+
+def test_a_bare_pool_worker_outlives_its_killed_owner() -> None:
+    # Why the engine's workers watch their owner: without it one runs on, orphaned.
+    worker = killed_owners_worker(BARE_POOL_OWNER)
+    try:
+        assert not gone_within(worker, timeout_s=3)
+    finally:
+        os.kill(worker, signal.SIGKILL)
 
 
 @pytest.mark.parametrize("check", CHECKS, ids=lambda c: c.__name__)

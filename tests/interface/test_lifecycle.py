@@ -8,11 +8,15 @@ import gc
 import signal
 import subprocess
 import sys
+import time
 import weakref
+from pathlib import Path
 
 import pytest
 
 from gpn_hil.interface.lifecycle import freeze_startup_heap
+from gpn_hil.orphans import SUPERVISOR_ENV, take_supervisor
+from tests.processes import gone_within, is_running
 
 # A process that closes a fake session whose close takes CLOSE_S, allowing TIMEOUT_S for it.
 CLOSING = """
@@ -115,3 +119,75 @@ def test_a_session_that_closes_lets_the_process_go_on() -> None:
     done = closing(close_s=0, timeout_s=120)
     assert done.returncode == 0, done
     assert "went on after the close" in done.stdout and "did not close" not in done.stderr
+
+
+# A daemon's stop-and-wait, reporting to a file.
+STOPPING_DAEMON = """
+from gpn_hil.interface.lifecycle import stop_on_signals, wait_until_stopped
+stop = stop_on_signals()
+print("waiting", flush=True)
+wait_until_stopped(stop)
+print("stopped", flush=True)
+"""
+# Its supervisor, which starts it as `gpn_hil.hil.stack.running` does (with the daemon's output
+# in a file), prints its pid and waits to be killed.
+SUPERVISING = """
+import os, subprocess, sys, time
+from gpn_hil.orphans import supervised_environment
+
+with open({log!r}, "w") as log:
+    child = subprocess.Popen(
+        [sys.executable, "-c", {daemon!r}], stdout=log, env=supervised_environment(dict(os.environ))
+    )
+print(child.pid, flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_daemon_stops_when_its_supervisor_is_killed(tmp_path: Path) -> None:
+    log = tmp_path / "daemon.log"
+    script = SUPERVISING.format(log=str(log), daemon=STOPPING_DAEMON)
+    supervisor = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert supervisor.stdout is not None
+        daemon = int(supervisor.stdout.readline())
+        deadline = time.monotonic() + 120  # a hang guard: the daemon starts in about a second
+        while "waiting" not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        supervisor.kill()  # SIGKILL: no handler, no cleanup, no SIGINT for the daemon
+        supervisor.wait()
+    assert gone_within(daemon, timeout_s=60), f"daemon {daemon} outlived its supervisor"
+    # It stopped through its own stop event, as on SIGTERM, not by a signal or a crash.
+    assert log.read_text() == "waiting\nstopped\n"
+
+
+# The real router under `running`, whose supervisor is then killed before its SIGINT.
+ROUTER_SUPERVISOR = """
+import time
+from gpn_hil.hil.stack import free_port, running
+
+with running("gpn_hil.interface.router", "--listen", f"tcp/127.0.0.1:{free_port()}") as router:
+    print(router.process.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def test_a_daemon_the_stack_started_ends_with_its_supervisor() -> None:
+    supervisor = subprocess.Popen(
+        [sys.executable, "-c", ROUTER_SUPERVISOR], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert supervisor.stdout is not None
+        router = int(supervisor.stdout.readline())
+        assert is_running(router)
+    finally:
+        supervisor.kill()
+        supervisor.wait()
+    assert gone_within(router, timeout_s=60), f"router {router} outlived its supervisor"
+
+
+def test_a_bad_supervisor_variable_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(SUPERVISOR_ENV, "not-a-pid")
+    with pytest.raises(ValueError, match="must be a process id, got 'not-a-pid'"):
+        take_supervisor()
