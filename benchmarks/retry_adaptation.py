@@ -19,7 +19,8 @@ session would; each method gets a fresh session with the same seed. The landing 
 emulator's touchdown point; the tracker's error (0.1 mm median) does not matter here.
 
     python benchmarks/retry_adaptation.py [--targets 20] [--tolerance 0.1 0.05] [--budget 10]
-        [--model gpn_hil/data/flow.pt] [--reality-gap [baxter]] [--gap-seed 0 1 ..]
+        [--model gpn_hil/data/flow.pt (default: the planner's)] [--reality-gap [baxter]]
+        [--gap-seed 0 1 ..]
         [--no-walls] [--planner refine|sampled|both] [--methods none shift session]
 """
 
@@ -48,7 +49,9 @@ def main() -> None:
     parser.add_argument("--tolerance", type=float, nargs="+", default=[0.1, 0.05])
     parser.add_argument("--budget", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--model", default=str(shipped.FLOW))
+    parser.add_argument(
+        "--model", default=str(shipped.PLANNER_MODEL), help="(default: the planner's)"
+    )
     parser.add_argument(
         "--reality-gap",
         nargs="?",

@@ -2,7 +2,7 @@
 (issue #16).
 
 The demo's set-up (`gpn_hil.cli.demo`: the 1 m wall WALL, target (1.2, −1.0), τ = 0.1 m,
-10 attempts, the shipped flow model, 64 candidates per round), in-process but through the same
+10 attempts, the planner's default model, 64 candidates per round), in-process but through the same
 parts as the stack: each attempt's throw is resampled at the planner's 5 ms command period and
 executed by the pybullet emulator with the wall standing; a robot contact is reported as the
 emulator driver words it ("robot-obstacle: robot/<link> touched obstacle/wall at <t> s"); the
@@ -51,7 +51,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=12)
     parser.add_argument("--planners", nargs="+", default=["sampled", "refined"])
-    parser.add_argument("--model", default=str(shipped.FLOW))
+    parser.add_argument(
+        "--model", default=str(shipped.PLANNER_MODEL), help="(default: the planner's)"
+    )
     parser.add_argument(
         "--sample-steps",
         type=int,

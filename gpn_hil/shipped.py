@@ -27,3 +27,6 @@ GPN_FEASIBLE = DATA_DIR / "gpn_feasible.pt"
 """The GPN trained through the landing projection with the mode-seeking term and the refiner's
 range and body-clearance shortfall (`--feasibility-weight`; issue #15; the command and seed are
 in `gpn_feasible.json`): the experiments' GPN."""
+PLANNER_MODEL = GPN_FEASIBLE
+"""The live planner's default model (`gpn-hil-planner --model`, `gpn-hil up`, the demo): the
+experiments' GPN, the best measured under the planner's protocol (docs/models.md)."""

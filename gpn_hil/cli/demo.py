@@ -1,7 +1,8 @@
 """`gpn-hil demo`: the stack end to end, on its built-in defaults.
 
 Brings up the router, the arm driver (pybullet Baxter), the tracker (emulated OptiTrack) and
-the planner (the shipped flow model), places a 1 m wall in the world, and asks for three throws:
+the planner (its default model, the experiments' GPN), places a 1 m wall in the world, and asks
+for three throws:
 
 1. a target in the open;
 2. a target behind the wall, the wall unknown to the planner: attempts that hit the wall are

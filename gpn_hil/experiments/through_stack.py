@@ -5,7 +5,8 @@ The paper threw its GPN's samples on the physical Baxter, 3 times per grid targe
 OptiTrack, and found the results "comparable to the simulated case". Here the grid of
 Experiment 1 (`Context.targets`) is thrown through running stacks (`gpn_hil.hil.stack.
 local_stack`): each throw is a one-attempt request to the live planner with its defaults
-(the flow model, refined: the stack's best measured, where the paper's column is its GPN's),
+(the experiments' GPN, `Context.gpn`, refined: the planner's default model, and the paper's
+column is its GPN's too),
 executed by the driver and seen landing by the tracker. The same requests go to every column,
 so the planner sends the same throw to each (a request's candidates depend only on its target
 and seed):
@@ -79,7 +80,7 @@ def throw_column(ctx: Context, label: str) -> dict[str, np.ndarray]:
         local_stack(
             backend=backend,
             fast=fast,
-            model=str(ctx.flow),
+            model=str(ctx.gpn),
             reality_gap=gap,
             driver_config=driver_config,
         ) as endpoint,
@@ -223,7 +224,7 @@ def run(ctx: Context) -> dict:
                 fast,
                 config,
                 GAP_SEED,
-                f"flow@{ctx.sampler_digests['flow']}@{ctx.refiner_digest}",
+                f"GPN@{ctx.sampler_digests['GPN']}@{ctx.refiner_digest}",
                 f"stack@{stack_code_digest()}",
             ],
         )

@@ -476,10 +476,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--model",
-        default=str(shipped.FLOW),
-        help="generative model checkpoint (default: the shipped flow model, the best measured; "
-        "the paper's GPN is gpn_hil/data/gpn.pt, the experiments' GPN (trained through the "
-        "landing projection, kept feasible) gpn_hil/data/gpn_feasible.pt)",
+        default=str(shipped.PLANNER_MODEL),
+        help="generative model checkpoint (default: gpn_hil/data/gpn_feasible.pt, the "
+        "experiments' GPN, trained through the landing projection and kept feasible: the best "
+        "measured; the flow model is gpn_hil/data/flow.pt, the paper's GPN gpn_hil/data/gpn.pt)",
     )
     parser.add_argument("--candidates", type=int, default=64, help="samples per round (64)")
     parser.add_argument(

@@ -89,18 +89,26 @@ class ExecutionDetail(NamedTuple):
     uncertainty_m: float | None = None
 
 
-def checking_batches(order: list[int], largest: int) -> Iterator[list[int]]:
+def checking_batches(
+    order: list[int],
+    largest: int,
+    reorder: Callable[[list[int]], list[int]] | None = None,
+) -> Iterator[list[int]]:
     """`order` in batches of 1, 2, 4, ... up to `largest`: lazily, in rank order.
 
     Retiming and checking a candidate costs about 3 ms (the "ruckig + fcl" of
     benchmarks/hil_latency.py's planning line) and the first candidate usually passes, so it
-    goes alone; a run of refusals still gets the larger batches' saving per throw.
+    goes alone; a run of refusals still gets the larger batches' saving per throw. Once the
+    first has failed (not before: a caller that stops at a pass never pays for it), the rest
+    are put in `reorder(rest)`'s order, when given.
     """
     start, size = 0, 1
     while start < len(order):
         yield order[start : start + size]
         start += size
         size = min(2 * size, max(1, largest))
+        if reorder is not None and start == 1 and len(order) > 1:
+            order = order[:1] + reorder(order[1:])
 
 
 def policy_key(policy: np.ndarray) -> bytes:
@@ -158,6 +166,8 @@ class CandidatePlanner:
         rounds: sampling rounds before giving up on a condition.
         refine: refine the sampled candidates (`CandidateRefiner`) before ordering them;
             False plans with the model's candidates as sampled.
+        body_order: once the best candidate has failed the checks, try the rest that the
+            refiner's body proxy finds clear of the torso and pedestal first.
 
     Attributes:
         touchdown_points: where a ball can touch down clear of the robot's pedestal (the
@@ -173,6 +183,7 @@ class CandidatePlanner:
         check_batch: int = 8,
         rounds: int = 3,
         refine: bool = True,
+        body_order: bool = True,
     ) -> None:
         self.sampler = sampler
         self.model = model
@@ -182,6 +193,12 @@ class CandidatePlanner:
         # without (benchmarks/hil_latency.py --requests 100, one session), while the flow
         # model's refined candidates were 89.6 % fcl-free against 83.2 %.
         self.refiner = CandidateRefiner(model, avoid_body=False) if refine else None
+        # The body's proxy, for ordering only: once a request's best candidate has failed the
+        # checks, the rest are tried clear of the torso and pedestal first. Where the model's
+        # throws meet the body (the GPN's near the pedestal), the first candidate that passes
+        # was often a dozen checks in, 3 ms each: request → first trajectory p99 45 ms against
+        # flow's 30 (benchmarks/hil_latency.py). One evaluation for 64 costs 2.5-3 ms.
+        self._body_proxy = CandidateRefiner(model, avoid_body=True) if body_order else None
         self.touchdown_points = (
             self.refiner.touchdown_points if self.refiner is not None else TouchdownPoints(model)
         )
@@ -284,7 +301,19 @@ class CandidatePlanner:
                 screened += int((~clear & ~crossing).sum())
             order = [i for i in ranking if clear[i] and policy_key(policies[i]) not in excluded]
             considered += len(policies)
-            for batch in checking_batches(order, self.check_batch):
+
+            def body_clear_first(rest: list[int], policies: np.ndarray = policies) -> list[int]:
+                nonlocal checking
+                assert self._body_proxy is not None  # passed only then
+                started = time.perf_counter()
+                touching = self._body_proxy.body_clearance(policies[rest]) < 0
+                checking += time.perf_counter() - started
+                return [i for i, t in zip(rest, touching, strict=True) if not t] + [
+                    i for i, t in zip(rest, touching, strict=True) if t
+                ]
+
+            reorder = body_clear_first if self._body_proxy is not None else None
+            for batch in checking_batches(order, self.check_batch, reorder):
                 started = time.perf_counter()
                 throws = self.retimer.retime_many(policies[batch])
                 executable = [

@@ -58,7 +58,7 @@ def test_the_planner_integrates_a_flow_model_in_fewer_steps(capsys) -> None:
     # Refused before the planner joins a bus (no endpoint is reachable from here).
     assert main(["--model", str(shipped.GPN), "--sample-steps", "4"]) == 2
     assert "sample_steps is for flow models only" in capsys.readouterr().err
-    assert main(["--sample-steps", "0"]) == 2
+    assert main(["--model", str(shipped.FLOW), "--sample-steps", "0"]) == 2
     assert "at least 1" in capsys.readouterr().err
 
 
@@ -90,14 +90,14 @@ def test_a_partial_run_refuses_to_write_the_committed_report(
 
 @pytest.mark.stack
 def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
-    # Seed 1: the first throw at target 2 meets the wall (at seed 0, the default, the first
-    # one clears it), so the demo shows the evidence it infers. That throw's gripper touches
-    # the wall (pybullet contact, the same every run); what the tracker makes of the later
-    # balls that meet the wall's top edge, blocked or lost behind it, turns on the emulated
-    # cameras' frame phase against the throw's start, which is the wall clock's: either may
-    # come (one CI run printed no "ball blocked"). tests/hil/test_hil_stack.py picks seeds
-    # whose ball meets the wall.
-    result = _run("demo", "--fast", "--out", str(tmp_path), "--seed", "1")
+    # Seed 11: the first throw at target 2 meets the wall (at seeds 0-3, the default 0 among
+    # them, the first one clears it), so the demo shows the evidence it infers. That throw's
+    # gripper touches the wall (pybullet contact, the same every run); what the tracker makes
+    # of a later ball that meets the wall's top edge, blocked or lost behind it, would turn on
+    # the emulated cameras' frame phase against the throw's start, which is the wall clock's
+    # (one CI run printed no "ball blocked"), so nothing here asserts it.
+    # tests/hil/test_hil_stack.py picks seeds whose ball meets the wall.
+    result = _run("demo", "--fast", "--out", str(tmp_path), "--seed", "11")
     out = result.stdout
     assert result.returncode == 0, out + result.stderr
     assert out.count("hit on attempt") == 3, out

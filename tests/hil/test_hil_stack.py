@@ -5,6 +5,7 @@ mid-throw."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import signal
 import subprocess
@@ -66,13 +67,15 @@ def stack(stack_logs):
         operator.close()
 
 
+@functools.cache
 def first_seed_whose_first_throw_meets_the_wall() -> int:
     """The smallest request seed for which the planner's first throw at BEHIND_THE_WALL flies
-    its ball into WALL (python-fcl, the wall known here): the same planner, sampler and seed
-    as the daemon's, so the stack's first attempt is that throw. Which seeds do depends on the
-    model and its sampling; the test is about what the loop does next."""
+    its ball into WALL and keeps the arm clear of it (python-fcl, the wall known here): the
+    same planner, sampler and seed as the daemon's, so the stack's first attempt is that throw.
+    Which seeds do depends on the model and its sampling; the test is about what the loop does
+    next."""
     model = BaxterModel()
-    planner = CandidatePlanner(load_live_sampler(str(shipped.FLOW)), model, refine=False)
+    planner = CandidatePlanner(load_live_sampler(str(shipped.PLANNER_MODEL)), model, refine=False)
     checker = CollisionChecker(model, (WALL,))
     plans: list[Plan] = []
 
@@ -82,8 +85,11 @@ def first_seed_whose_first_throw_meets_the_wall() -> int:
 
     for seed in range(50):
         RetryLoop(planner, execute, np.array(BEHIND_THE_WALL), 0.1, 1, seed=seed).run()
-        first = checker.check_many([plans[-1].throw])[0].first
-        if first is not None and first.kind == "ball-obstacle":
+        # The ball meets the wall and the arm never does (the driver reports an arm's touch,
+        # even one after the ball's, as the attempt's outcome).
+        events = checker.check_many([plans[-1].throw], stop_at_first=False)[0].events
+        kinds = {event.kind for event in events}
+        if "ball-obstacle" in kinds and "robot-obstacle" not in kinds:
             return seed
     raise AssertionError("no seed below 50 throws the ball into the wall first")
 
@@ -551,9 +557,9 @@ def test_an_unknown_wall_is_found_and_avoided_through_evidence(stack) -> None:
 
 def test_kept_evidence_outlives_its_request_until_cleared(stack) -> None:
     _, operator, _ = stack
-    # Seed 1's first throw meets the wall (measured, every run idle).
+    seed = first_seed_whose_first_throw_meets_the_wall()
     assert operator.clear_evidence(timeout_s=60)
-    first, first_attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=1, keep_evidence=True)
+    first, first_attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=seed, keep_evidence=True)
     assert first.status == RequestStatus.HIT, first_attempts
     # Attempt 1, unless a watchdog stop on a loaded host came first.
     blocked = [a for a in first_attempts if a.outcome == AttemptOutcome.BALL_BLOCKED]
@@ -565,14 +571,14 @@ def test_kept_evidence_outlives_its_request_until_cleared(stack) -> None:
     # so the throw that was blocked is screened out before anything moves.
     starts = []
     again, attempts = operator.throw(
-        BEHIND_THE_WALL, 0.1, 10, seed=1, keep_evidence=True, on_evidence=starts.append
+        BEHIND_THE_WALL, 0.1, 10, seed=seed, keep_evidence=True, on_evidence=starts.append
     )
     assert again.status == RequestStatus.HIT, attempts
     assert starts[0].attempt == 0 and len(starts[0].regions) == len(kept.regions)
     assert attempts[0].policy != blocked_policy
     # Cleared: the same request starts with the same first throw as before the evidence.
     assert operator.clear_evidence(timeout_s=60)
-    _, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=1, keep_evidence=True)
+    _, attempts = operator.throw(BEHIND_THE_WALL, 0.1, 10, seed=seed, keep_evidence=True)
     assert attempts[0].policy == first_attempts[0].policy, attempts
     assert operator.clear_evidence(timeout_s=60)  # leave the planner as the other tests expect
 

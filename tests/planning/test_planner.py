@@ -116,9 +116,17 @@ def sampler(repertoire) -> NearestSampler:
 
 @pytest.fixture
 def make_planner(model) -> Callable[..., CandidatePlanner]:
-    # Without refinement unless asked: most tests follow the sampled policies exactly.
+    # Without refinement or the body's order unless asked: most tests follow the sampled
+    # policies exactly.
     def make(sampler, **settings) -> CandidatePlanner:
-        settings = {"candidates": 8, "check_batch": 4, "rounds": 2, "refine": False, **settings}
+        settings = {
+            "candidates": 8,
+            "check_batch": 4,
+            "rounds": 2,
+            "refine": False,
+            "body_order": False,
+            **settings,
+        }
         return CandidatePlanner(sampler, model, **settings)
 
     return make
@@ -183,6 +191,53 @@ def test_checking_batches_grow_from_one_and_cover_the_order_once(count, largest,
     batches = list(checking_batches(order, largest))
     assert [len(batch) for batch in batches] == sizes
     assert [i for batch in batches for i in batch] == order
+
+
+def test_the_rest_are_reordered_only_once_the_first_has_failed() -> None:
+    calls: list[list[int]] = []
+
+    def backwards(rest: list[int]) -> list[int]:
+        calls.append(rest)
+        return rest[::-1]
+
+    batches = checking_batches(list(range(8)), 4, backwards)
+    assert next(batches) == [0] and calls == []  # a caller that stops here pays nothing
+    assert list(batches) == [[7, 6], [5, 4, 3, 2], [1]] and calls == [list(range(1, 8))]
+    assert list(checking_batches([5], 4, backwards)) == [[5]] and len(calls) == 1
+
+
+# (target, request seed) pairs where the shipped GPN's best refined candidate fails the checks:
+# beside and behind the pedestal, the slowest first attempts of benchmarks/hil_latency.py
+# (its targets 17, 30, 32, 33 and 48, seeded as its requests).
+BEST_FAILS = (
+    ((-0.3036376658738245, -0.5176028605186235), 17),
+    ((0.04926978937412177, -0.5788158625670741), 30),
+    ((-0.5698205203735003, 0.19857367764134587), 32),
+    ((0.8114456815253941, -0.45630689520098455), 33),
+    ((0.18019293099255804, -0.6558329230266289), 48),
+)
+
+
+def test_after_a_failed_best_candidate_the_body_proxy_saves_checks(model) -> None:
+    from gpn_hil.hil.planner_daemon import load_live_sampler
+
+    sampler = load_live_sampler(str(shipped.PLANNER_MODEL))
+    refused: dict[bool, list[int]] = {}
+    chosen: dict[bool, list[bytes]] = {}
+    for body_order in (False, True):
+        planner = CandidatePlanner(sampler, model, body_order=body_order)
+        robot = ScriptedRobot(then=lands_off_by((0.0, 0.0)))
+        for target, seed in BEST_FAILS:
+            RetryLoop(planner, robot, np.array(target), 0.1, 1, seed=seed).run()
+        refused[body_order] = [plan.refused for plan in robot.plans]
+        chosen[body_order] = [policy_key(plan.throw.policy) for plan in robot.plans]
+    # The best candidate fails either way (it is checked before any reordering)...
+    assert all(r >= 1 for r in refused[False]) and all(r >= 1 for r in refused[True])
+    # ...and then fewer fail before one passes: measured 7 refusals without the order, 5 with
+    # it (the target behind the pedestal 3 against 1), and here the same throws are chosen:
+    # the two candidates the proxy moved back are the two refused without it.
+    assert sum(refused[True]) < sum(refused[False]), refused
+    assert chosen[True] == chosen[False]
 
 
 def test_plan_checks_lazily_in_rank_order(make_planner, spread, forward) -> None:
