@@ -10,7 +10,8 @@ Real daemons on loopback zenoh (`gpn_hil.hil.stack.local_stack`):
    real time) to the tracker's final event arriving, over `--throws` real-time throws.
 
 Then the planner's share of (1), in this process with the daemon's own planner and sampler
-on the same targets: sampling, refining (target: both ≤ 10 ms median) and ruckig + fcl.
+on the same targets: sampling, refining (target: both ≤ 10 ms median) and checking (ruckig +
+fcl, and the body proxy's order once a best candidate failed).
 
 With `--planning-only --against TREE`, only that share, in alternating rounds on both trees, and
 the ratio of their sampling + refining medians.
@@ -145,7 +146,7 @@ def latency_on(tree: Path, count: int, model: str | None = None) -> np.ndarray:
 
 
 def planning_times(picks: np.ndarray, model: str) -> dict[str, list[float]]:
-    """ms the daemon's planner spends sampling, refining and checking (ruckig + fcl) on a first
+    """ms the daemon's planner spends sampling, refining and checking (`PlanTimes`) on a first
     attempt at each of (N, 2) `picks`, in this process."""
     import torch
 
@@ -208,7 +209,7 @@ def describe_planning(ms: dict[str, list[float]]) -> str:
     first = np.add(ms["sampling"], ms["refining"])
     return (
         f"sampling {np.median(ms['sampling']):.1f} ms, refining {np.median(ms['refining']):.1f} "
-        f"ms, ruckig + fcl {np.median(ms['checking']):.1f} ms (medians); sampling + refining "
+        f"ms, checking {np.median(ms['checking']):.1f} ms (medians); sampling + refining "
         f"{np.median(first):.1f} ms median (target ≤ 10 ms), p99 {np.percentile(first, 99):.1f} ms"
     )
 

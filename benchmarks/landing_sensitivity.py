@@ -2,8 +2,8 @@
 arm is a little off at release, against where the committed stack columns went wrong.
 
 For each target of Experiment 1's grid and seeds 0 … n − 1 (the throws `gpn-hil experiment 1r`
-sends: the live planner's, flow, refined, one attempt), the drag-free landing's shift, by the
-forward model, when at release
+sends: the live planner's, its default model, refined, one attempt), the drag-free landing's
+shift, by the forward model, when at release
 
 - the joints move 10 % slower or faster than commanded, each joint drawn independently
   (N(0, 10 %) of its speed; the median over 200 draws): what a robot that infers velocity from
@@ -85,7 +85,7 @@ def main() -> None:
     }
     torch.set_num_threads(1)  # as the planner daemon: the same draws, bit for bit
     model = BaxterModel()
-    planner = CandidatePlanner(load_live_sampler(str(shipped.FLOW)), model)
+    planner = CandidatePlanner(load_live_sampler(str(shipped.PLANNER_MODEL)), model)
     forward = ForwardModel(model)
     rng = np.random.default_rng(0)
     velocity, delay = np.zeros(len(targets)), np.zeros(len(targets))

@@ -233,7 +233,12 @@ def main() -> None:
     drawn: list[np.ndarray] = []
     models = (
         ("flow", shipped.FLOW, False, None),
-        (f"flow, {LIVE_FLOW_STEPS} steps (the live planner)", shipped.FLOW, False, LIVE_FLOW_STEPS),
+        (
+            f"flow, {LIVE_FLOW_STEPS} steps (the live planner's)",
+            shipped.FLOW,
+            False,
+            LIVE_FLOW_STEPS,
+        ),
         ("flow + projection", shipped.FLOW, True, None),
         ("GPN, paper schedule", shipped.GPN, False, None),
         ("GPN through the projection", shipped.GPN_PROJECTION, True, None),

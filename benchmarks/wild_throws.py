@@ -137,7 +137,7 @@ def run(
         local_stack(
             backend=backend,
             fast=fast,
-            model=str(shipped.FLOW),
+            model=str(shipped.PLANNER_MODEL),
             reality_gap={"seed": GAP_SEED} if with_gap else None,
             driver_config=driver_config,
         ) as endpoint,

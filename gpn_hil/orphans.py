@@ -21,6 +21,7 @@ parent pid changes.
 from __future__ import annotations
 
 import os
+import stat
 import threading
 import time
 from collections.abc import Callable
@@ -28,24 +29,31 @@ from typing import Any
 
 # The environment variable that tells a daemon which process supervises it.
 SUPERVISOR_ENV = "GPN_HIL_SUPERVISOR_PID"
-# How often a child looks at its parent pid: the longest it outlives its parent.
+# How often a child looks at its parent pid: how long it may take to notice its parent gone.
 PARENT_POLL_S = 0.5
 
 
-def watch_parent(
-    parent_pid: int, on_gone: Callable[[], object], poll_s: float = PARENT_POLL_S
-) -> threading.Thread:
+def watch_parent(parent_pid: int, on_gone: Callable[[], object]) -> None:
     """Call `on_gone()` once, on a daemon thread, when this process's parent is no longer
     `parent_pid` (at once if it already is not)."""
 
     def watch() -> None:
         while os.getppid() == parent_pid:
-            time.sleep(poll_s)
+            time.sleep(PARENT_POLL_S)
         on_gone()
 
-    watcher = threading.Thread(target=watch, name="parent-watch", daemon=True)
-    watcher.start()
-    return watcher
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def silence_output() -> None:
+    """Point this process's stdout and stderr at /dev/null where they are pipes (to a parent
+    that is gone, every write would raise BrokenPipeError, and a daemon stopping, its warning
+    that zenoh would not close say, must not fail on a print); files and terminals are kept."""
+    sink = os.open(os.devnull, os.O_WRONLY)
+    for stream in (1, 2):
+        if stat.S_ISFIFO(os.fstat(stream).st_mode):
+            os.dup2(sink, stream)
+    os.close(sink)
 
 
 def exit_with_parent(
@@ -53,9 +61,10 @@ def exit_with_parent(
     setup: Callable[..., object] | None = None,
     setup_args: tuple[Any, ...] = (),
 ) -> None:
-    """A pool initializer: exit this worker (status 1) when `parent_pid` is gone, then run
-    `setup(*setup_args)`. Pass the pool's owner as `parent_pid` (`os.getpid()` where the pool is
-    made): read in the worker, a parent that died first would look like its adopter."""
+    """A pool initializer: arrange for this worker to exit (status 1) once `parent_pid` is
+    gone, then run `setup(*setup_args)`. Pass the pool's owner as `parent_pid` (`os.getpid()`
+    where the pool is made): read in the worker, a parent that died first would look like its
+    adopter."""
     watch_parent(parent_pid, lambda: os._exit(1))
     if setup is not None:
         setup(*setup_args)

@@ -6,14 +6,26 @@ import time
 from pathlib import Path
 
 
-def is_running(pid: int) -> bool:
-    """Whether process `pid` exists and is not a zombie waiting for its reaper."""
+def _status(pid: int) -> list[str] | None:
+    """The fields of /proc/`pid`/stat after the name (state, parent pid, ...); None if gone."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except FileNotFoundError:
-        return False
-    # "pid (name) state ...": the name may hold spaces and parentheses, the state follows the last.
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+        return None
+    # "pid (name) state ppid ...": the name may hold spaces and parentheses.
+    return stat.rsplit(")", 1)[1].split()
+
+
+def is_running(pid: int) -> bool:
+    """Whether process `pid` exists and is not a zombie waiting for its reaper."""
+    fields = _status(pid)
+    return fields is not None and fields[0] != "Z"
+
+
+def parent_of(pid: int) -> int | None:
+    """Process `pid`'s parent pid; None if it is gone."""
+    fields = _status(pid)
+    return None if fields is None else int(fields[1])
 
 
 def gone_within(pid: int, timeout_s: float) -> bool:
@@ -24,3 +36,13 @@ def gone_within(pid: int, timeout_s: float) -> bool:
             return False
         time.sleep(0.1)
     return True
+
+
+def reparented_within(pid: int, parent: int, timeout_s: float) -> bool:
+    """Whether `pid` runs with a parent other than `parent` within `timeout_s` (a hang guard)."""
+    deadline = time.monotonic() + timeout_s
+    while parent_of(pid) == parent:
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return is_running(pid)

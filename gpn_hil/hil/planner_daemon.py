@@ -188,8 +188,7 @@ class PlannerDaemon:
         without this the operator's first request paid them: 41–48 ms where the next took
         15–20 (the first entries of `python benchmarks/hil_latency.py --latencies-only`
         before this existed)."""
-        target = self.sampler.area.central_point()
-        self.planner.plan(target, target, rng=np.random.default_rng(0))
+        self.planner.warm_up(self.sampler.area.central_point())
 
     # -- what the others say ------------------------------------------------------------------
 
@@ -235,7 +234,7 @@ class PlannerDaemon:
         throw_id = self._throw_id
         times = plan.times
         logger.info(
-            "attempt %d planned: sampling %.1f ms, refining %.1f ms, ruckig and fcl %.1f ms "
+            "attempt %d planned: sampling %.1f ms, refining %.1f ms, checking %.1f ms "
             "(%d candidates refused)",
             number,
             1e3 * times.sampling,
@@ -543,6 +542,9 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)
+    # First: it takes the supervisor's variable from the environment before torch's threads
+    # could read it.
+    stop = stop_on_signals()
     # One thread: a request samples 64 policies, too few to gain from more, and on busy cores
     # torch's spinning worker threads took 50 ms (GPN) to 1.5 s (flow) against 0.9 ms on one.
     torch.set_num_threads(1)
@@ -551,7 +553,6 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    stop = stop_on_signals()
     with open_session(args.connect, args.listen, lease_s=DAEMON_LEASE_S) as session:
         if another_planner_is_live(session):
             print(

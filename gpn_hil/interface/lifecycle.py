@@ -11,7 +11,7 @@ import threading
 import time
 from typing import Protocol
 
-from gpn_hil.orphans import take_supervisor, watch_parent
+from gpn_hil.orphans import silence_output, take_supervisor, watch_parent
 
 # How long a daemon that was asked to stop waits for zenoh to close its session.
 CLOSE_TIMEOUT_S = 5.0
@@ -38,7 +38,12 @@ def stop_on_signals() -> threading.Event:
         signal.signal(sig, lambda *_: stop.set())
     supervisor = take_supervisor()
     if supervisor is not None:
-        watch_parent(supervisor, stop.set)
+
+        def supervisor_gone() -> None:
+            silence_output()  # its pipe to the supervisor has no reader now
+            stop.set()
+
+        watch_parent(supervisor, supervisor_gone)
     return stop
 
 

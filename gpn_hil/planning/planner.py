@@ -11,7 +11,9 @@
 4. drop every candidate that already failed (no repeats) and, given obstacle evidence
    (`gpn_hil.planning.evidence`), every one whose predicted flight passes through an inferred
    region; then, best first, retime with ruckig and check with python-fcl against the known
-   obstacles and the inferred regions, in batches, until one passes.
+   obstacles and the inferred regions, in batches, until one passes (refined: once the best
+   has failed, the rest of each rank clear of the robot's own body by the refiner's proxy
+   first).
 
 `RetryLoop` runs attempts until the ball lands within τ or the budget is spent. Beyond the paper,
 it learns from what the tracker saw: after a miss with an observed landing ℓ, the next condition
@@ -47,6 +49,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -94,7 +97,8 @@ def checking_batches(
     largest: int,
     reorder: Callable[[list[int]], list[int]] | None = None,
 ) -> Iterator[list[int]]:
-    """`order` in batches of 1, 2, 4, ... up to `largest`: lazily, in rank order.
+    """`order` in batches of 1, 2, 4, ... up to `largest`: lazily, in rank order (or, after
+    the first batch, `reorder`'s).
 
     Retiming and checking a candidate costs about 3 ms (the "ruckig + fcl" of
     benchmarks/hil_latency.py's planning line) and the first candidate usually passes, so it
@@ -122,7 +126,8 @@ class PlanTimes:
 
     Attributes:
         sampling: drawing the candidates from the model. refining: `CandidateRefiner`.
-        checking: ruckig retiming and python-fcl checks.
+        checking: ruckig retiming and python-fcl checks, and the body proxy's order of the
+            rest once a best candidate failed.
     """
 
     sampling: float = 0.0
@@ -166,8 +171,10 @@ class CandidatePlanner:
         rounds: sampling rounds before giving up on a condition.
         refine: refine the sampled candidates (`CandidateRefiner`) before ordering them;
             False plans with the model's candidates as sampled.
-        body_order: once the best candidate has failed the checks, try the rest that the
-            refiner's body proxy finds clear of the torso and pedestal first.
+        body_order: refining, once the best candidate has failed the checks, try first those
+            of the rest that the refiner's body proxy finds clear of the torso and pedestal,
+            within each rank of their distance from the target (unrefined candidates' distinct
+            distances leave no ranks to order within).
 
     Attributes:
         touchdown_points: where a ball can touch down clear of the robot's pedestal (the
@@ -198,7 +205,9 @@ class CandidatePlanner:
         # throws meet the body (the GPN's near the pedestal), the first candidate that passes
         # was often a dozen checks in, 3 ms each: request → first trajectory p99 45 ms against
         # flow's 30 (benchmarks/hil_latency.py). One evaluation for 64 costs 2.5-3 ms.
-        self._body_proxy = CandidateRefiner(model, avoid_body=True) if body_order else None
+        self._body_proxy = (
+            CandidateRefiner(model, avoid_body=True) if refine and body_order else None
+        )
         self.touchdown_points = (
             self.refiner.touchdown_points if self.refiner is not None else TouchdownPoints(model)
         )
@@ -256,6 +265,7 @@ class CandidatePlanner:
             sampling += time.perf_counter() - started
             release: tuple[np.ndarray, np.ndarray] | None = None
             crossing = np.zeros(len(policies), dtype=bool)  # kept out before refinement
+            reorder: Callable[[list[int]], list[int]] | None = None
             if self.refiner is None:
                 prediction = self.forward.predict(policies, validate=False)
                 predicted = prediction.landing
@@ -289,9 +299,10 @@ class CandidatePlanner:
                 # Within the refiner's tolerance every candidate is on that point: try first
                 # those the proxies find clear and in range, and of them the least changed.
                 doubtful = (refinement.clearance < 0) | ~refinement.in_range
-                ranking = np.lexsort(
-                    (refinement.change, doubtful, np.maximum(error, self.refiner.tolerance))
-                )
+                rank = np.maximum(error, self.refiner.tolerance)
+                ranking = np.lexsort((refinement.change, doubtful, rank))
+                if self._body_proxy is not None:
+                    reorder = partial(self._body_clear_first, policies, rank)
             clear = np.ones(len(policies), dtype=bool)
             if evidence is not None and inferred:
                 if release is None:
@@ -301,20 +312,9 @@ class CandidatePlanner:
                 screened += int((~clear & ~crossing).sum())
             order = [i for i in ranking if clear[i] and policy_key(policies[i]) not in excluded]
             considered += len(policies)
-
-            def body_clear_first(rest: list[int], policies: np.ndarray = policies) -> list[int]:
-                nonlocal checking
-                assert self._body_proxy is not None  # passed only then
-                started = time.perf_counter()
-                touching = self._body_proxy.body_clearance(policies[rest]) < 0
-                checking += time.perf_counter() - started
-                return [i for i, t in zip(rest, touching, strict=True) if not t] + [
-                    i for i, t in zip(rest, touching, strict=True) if t
-                ]
-
-            reorder = body_clear_first if self._body_proxy is not None else None
+            # Timed from batch to batch: a batch's wait includes the reordering before it.
+            started = time.perf_counter()
             for batch in checking_batches(order, self.check_batch, reorder):
-                started = time.perf_counter()
                 throws = self.retimer.retime_many(policies[batch])
                 executable = [
                     (i, t)
@@ -340,7 +340,28 @@ class CandidatePlanner:
                     first = report.first
                     if evidence is not None and first is not None:
                         screened += evidence.charge(first.first) or evidence.charge(first.second)
+                started = time.perf_counter()
         return None
+
+    def _body_clear_first(
+        self, policies: np.ndarray, rank: np.ndarray, rest: list[int]
+    ) -> list[int]:
+        """`rest` (indices into the (N, 15) `policies`, in rank order), those the body proxy
+        finds clear of the robot's torso and pedestal first within each value of `rank` (N,),
+        the ranking's main key; otherwise in the order given. A clearance that is not a number
+        counts as touching."""
+        assert self._body_proxy is not None  # the planner orders by it only then
+        clearance = self._body_proxy.body_clearance(policies[rest])
+        touching = dict(zip(rest, ~(clearance >= 0), strict=True))
+        return sorted(rest, key=lambda i: (rank[i], touching[i]))
+
+    def warm_up(self, target: np.ndarray) -> None:
+        """Plan once for `target` and forget it, and run the body proxy: a fresh process's
+        first plan pays one-off costs (torch's first calls, the fcl checker without obstacles,
+        the proxy's compiled kernels), which the first request would otherwise pay."""
+        plan = self.plan(target, target, rng=np.random.default_rng(0))
+        if self._body_proxy is not None and plan is not None:
+            self._body_proxy.body_clearance(plan.throw.policy)
 
 
 @dataclass

@@ -90,12 +90,13 @@ def test_a_partial_run_refuses_to_write_the_committed_report(
 
 @pytest.mark.stack
 def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
-    # Seed 11: the first throw at target 2 meets the wall (at seeds 0-3, the default 0 among
-    # them, the first one clears it), so the demo shows the evidence it infers. That throw's
-    # gripper touches the wall (pybullet contact, the same every run); what the tracker makes
-    # of a later ball that meets the wall's top edge, blocked or lost behind it, would turn on
-    # the emulated cameras' frame phase against the throw's start, which is the wall clock's
-    # (one CI run printed no "ball blocked"), so nothing here asserts it.
+    # Seed 11: the first throw at target 2 meets the wall, so the demo shows the evidence it
+    # infers (measured with the shipped GPN: at seeds 0-4, 6 and 8 the first throw clears it;
+    # at 5, 9 and 10 it meets it too, and at 5 the region keeps no candidate out, at 11 two).
+    # That throw's gripper touches the wall (pybullet contact, the same every run); what the
+    # tracker makes of a later ball that meets the wall's top edge, blocked or lost behind it,
+    # would turn on the emulated cameras' frame phase against the throw's start, which is the
+    # wall clock's (one CI run printed no "ball blocked"), so nothing here asserts it.
     # tests/hil/test_hil_stack.py picks seeds whose ball meets the wall.
     result = _run("demo", "--fast", "--out", str(tmp_path), "--seed", "11")
     out = result.stdout

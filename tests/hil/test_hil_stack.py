@@ -91,7 +91,7 @@ def first_seed_whose_first_throw_meets_the_wall() -> int:
         kinds = {event.kind for event in events}
         if "ball-obstacle" in kinds and "robot-obstacle" not in kinds:
             return seed
-    raise AssertionError("no seed below 50 throws the ball into the wall first")
+    raise AssertionError("no seed below 50 throws the ball, and not the arm, into the wall first")
 
 
 def test_retry_until_hit_around_an_unknown_wall(stack) -> None:

@@ -5,6 +5,7 @@ will not close does not keep it from exiting."""
 from __future__ import annotations
 
 import gc
+import os
 import signal
 import subprocess
 import sys
@@ -191,3 +192,12 @@ def test_a_bad_supervisor_variable_is_refused(monkeypatch: pytest.MonkeyPatch) -
     monkeypatch.setenv(SUPERVISOR_ENV, "not-a-pid")
     with pytest.raises(ValueError, match="must be a process id, got 'not-a-pid'"):
         take_supervisor()
+
+
+def test_the_supervisor_variable_is_taken_so_no_grandchild_inherits_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv(SUPERVISOR_ENV, "4242")
+    assert take_supervisor() == 4242
+    assert SUPERVISOR_ENV not in os.environ
+    assert take_supervisor() is None

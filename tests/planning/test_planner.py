@@ -234,8 +234,9 @@ def test_after_a_failed_best_candidate_the_body_proxy_saves_checks(model) -> Non
     # The best candidate fails either way (it is checked before any reordering)...
     assert all(r >= 1 for r in refused[False]) and all(r >= 1 for r in refused[True])
     # ...and then fewer fail before one passes: measured 7 refusals without the order, 5 with
-    # it (the target behind the pedestal 3 against 1), and here the same throws are chosen:
-    # the two candidates the proxy moved back are the two refused without it.
+    # it (the target behind the pedestal 3 against 1), and here the same throws are chosen
+    # (a snapshot of the shipped checkpoint): the two candidates the proxy moved back are the
+    # two refused without it.
     assert sum(refused[True]) < sum(refused[False]), refused
     assert chosen[True] == chosen[False]
 
