@@ -16,7 +16,7 @@ Printed per target with each committed column's landing RMSE (`report/results.js
 experiment "1r"), and the rank correlation of each column's RMSE with each sensitivity: a
 column whose errors rank with it errs most where the throws are fragile. Offline, seconds.
 
-    python benchmarks/landing_sensitivity.py [--results report/results.json]
+    python benchmarks/landing_sensitivity.py [--results report/results.json] [--model CKPT]
 """
 
 from __future__ import annotations
@@ -76,6 +76,11 @@ def shifts(forward: ForwardModel, throw: RetimedThrow, rng: np.random.Generator)
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--results", type=Path, default=Path("report/results.json"))
+    parser.add_argument(
+        "--model",
+        default=str(shipped.PLANNER_MODEL),
+        help="the planner's checkpoint (default: the planner's, which Experiment 1r throws)",
+    )
     args = parser.parse_args()
     experiment = json.loads(args.results.read_text())["experiments"]["1r"]
     targets = np.array(experiment["targets"], float)
@@ -85,7 +90,7 @@ def main() -> None:
     }
     torch.set_num_threads(1)  # as the planner daemon: the same draws, bit for bit
     model = BaxterModel()
-    planner = CandidatePlanner(load_live_sampler(str(shipped.PLANNER_MODEL)), model)
+    planner = CandidatePlanner(load_live_sampler(args.model), model)
     forward = ForwardModel(model)
     rng = np.random.default_rng(0)
     velocity, delay = np.zeros(len(targets)), np.zeros(len(targets))
