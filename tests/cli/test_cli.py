@@ -91,7 +91,7 @@ def test_a_partial_run_refuses_to_write_the_committed_report(
 @pytest.mark.stack
 def test_demo_runs_the_stack_end_to_end(tmp_path: Path) -> None:
     # Seed 11: the first throw at target 2 meets the wall, so the demo shows the evidence it
-    # infers (measured with the shipped GPN: at seeds 0-4, 6 and 8 the first throw clears it;
+    # infers (measured with the shipped GPN: at seeds 0-4 and 6-8 the first throw clears it;
     # at 5, 9 and 10 it meets it too, and at 5 the region keeps no candidate out, at 11 two).
     # That throw's gripper touches the wall (pybullet contact, the same every run); what the
     # tracker makes of a later ball that meets the wall's top edge, blocked or lost behind it,
