@@ -202,9 +202,10 @@ class CandidatePlanner:
         self.refiner = CandidateRefiner(model, avoid_body=False) if refine else None
         # The body's proxy, for ordering only: once a request's best candidate has failed the
         # checks, the rest are tried clear of the torso and pedestal first. Where the model's
-        # throws meet the body (the GPN's near the pedestal), the first candidate that passes
-        # was often a dozen checks in, 3 ms each: request → first trajectory p99 45 ms against
-        # flow's 30 (benchmarks/hil_latency.py). One evaluation for 64 costs 2.5-3 ms.
+        # throws meet the body (the GPN's near the pedestal), the first candidate that passed
+        # was up to seven checks in (batches of 1, 2 and 4), about 3 ms each: request → first
+        # trajectory p99 45 ms against flow's 30 (benchmarks/hil_latency.py, one run each).
+        # One evaluation for 64 costs 2.5-3 ms.
         self._body_proxy = (
             CandidateRefiner(model, avoid_body=True) if refine and body_order else None
         )
