@@ -11,18 +11,16 @@ Target (issue #3): ≥ 99 % agreement on 1,000 plans. Disagreements are listed.
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
-import os
 import time
 from collections import Counter
 
 import numpy as np
 from tqdm import tqdm
 
+from gpn_hil.compute import EngineSpec
 from gpn_hil.motion.collision import CollisionChecker
 from gpn_hil.motion.obstacles import OcclusionSettings, random_occlusion_map, robot_keep_out
 from gpn_hil.motion.retiming import RetimingRefusedError, ThrowRetimer
-from gpn_hil.orphans import exit_with_parent
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.policy import sample_valid_policies
 from robot_emulator.world import BaxterEmulator
@@ -86,12 +84,10 @@ def main() -> None:
         if len(policies) == args.plans:
             break
     start = time.perf_counter()
-    with mp.get_context("spawn").Pool(
-        args.workers, exit_with_parent, (os.getpid(), _start_worker)
-    ) as pool:
+    with EngineSpec("local", args.workers).open(_start_worker) as engine:
         rows = list(
             tqdm(
-                pool.imap(_compare, enumerate(policies), chunksize=4),
+                engine.map(_compare, enumerate(policies), chunksize=4),
                 total=len(policies),
                 mininterval=2,
                 desc="plans",

@@ -13,15 +13,13 @@ touch nothing but the floor.
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
-import os
 import time
 
 import numpy as np
 from tqdm import tqdm
 
+from gpn_hil.compute import EngineSpec
 from gpn_hil.motion.trajectory import throw_trajectory
-from gpn_hil.orphans import exit_with_parent
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
 from gpn_hil.throw.policy import sample_valid_policies
@@ -67,12 +65,10 @@ def main() -> None:
     policies = sample_valid_policies(args.count, model, np.random.default_rng(args.seed))
     prediction = ForwardModel(model).predict(policies)
     start = time.perf_counter()
-    with mp.get_context("spawn").Pool(
-        args.workers, exit_with_parent, (os.getpid(), _start_worker)
-    ) as pool:
+    with EngineSpec("local", args.workers).open(_start_worker) as engine:
         outcomes = list(
             tqdm(
-                pool.imap(_execute, policies, chunksize=4),
+                engine.map(_execute, policies, chunksize=4),
                 total=args.count,
                 mininterval=2,
                 desc="throws",

@@ -27,13 +27,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
-import os
 from pathlib import Path
 
 import numpy as np
 
 from gpn_hil import shipped
+from gpn_hil.compute import Engine, EngineSpec
 from gpn_hil.experiments import metrics
 from gpn_hil.experiments.context import target_grid
 from gpn_hil.learning.collect import execute_episode, start_emulator_worker
@@ -41,7 +40,6 @@ from gpn_hil.learning.generative import load_sampler
 from gpn_hil.learning.qd_search import SearchConfig, throw_measures
 from gpn_hil.motion.collision import CollisionChecker
 from gpn_hil.motion.retiming import RetimedThrow, ThrowRetimer
-from gpn_hil.orphans import exit_with_parent
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
 
@@ -62,7 +60,9 @@ def style_cells(policies: np.ndarray, model: BaxterModel) -> np.ndarray:
     return np.column_stack(bins)
 
 
-def evaluate(method: str, per_target: list[np.ndarray], targets: np.ndarray, pool, model) -> dict:
+def evaluate(
+    method: str, per_target: list[np.ndarray], targets: np.ndarray, engine: Engine, model
+) -> dict:
     retimer, checker = ThrowRetimer(model), CollisionChecker(model)
     rows = []
     for target, policies in zip(targets, per_target, strict=True):
@@ -74,7 +74,7 @@ def evaluate(method: str, per_target: list[np.ndarray], targets: np.ndarray, poo
             r.collision_free
             for r in checker.check_many([t for t in throws if isinstance(t, RetimedThrow)])
         ]
-        episodes = pool.map(execute_episode, executable) if executable else []
+        episodes = list(engine.map(execute_episode, executable)) if executable else []
         landed = [e for e in episodes if np.isfinite(e["landing"]).all()]
         errors = np.array([np.linalg.norm(e["landing"] - target) for e in landed])
         balls = np.array([e["ball_positions"] for e in landed]).reshape(-1, 32, 3)
@@ -144,11 +144,9 @@ def main() -> None:
     chosen["QD lookup"] = [
         policies[np.argsort(np.linalg.norm(landing - t, axis=1))[:10]] for t in targets
     ]
-    with mp.get_context("spawn").Pool(
-        args.workers, exit_with_parent, (os.getpid(), start_emulator_worker)
-    ) as pool:
+    with EngineSpec("local", args.workers).open(start_emulator_worker) as engine:
         results = [
-            evaluate(label, per_target, targets, pool, model)
+            evaluate(label, per_target, targets, engine, model)
             for label, per_target in chosen.items()
         ]
     print(

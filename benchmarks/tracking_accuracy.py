@@ -15,14 +15,12 @@ that produced the event. Settings: 120 Hz (default noise), 120 Hz with 20 % of f
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
-import os
 
 import numpy as np
 from tqdm import tqdm
 
 from gpn_hil import shipped
-from gpn_hil.orphans import exit_with_parent
+from gpn_hil.compute import EngineSpec
 
 SETTINGS = {
     "120 Hz": {"rate_hz": 120.0},
@@ -103,12 +101,10 @@ def main() -> None:
     jobs = [(args.seed * 100_000 + i, policies[i]) for i in picks]
     rows = []
     with (
-        mp.get_context("spawn").Pool(
-            args.workers, exit_with_parent, (os.getpid(), _start, (args.drag,))
-        ) as pool,
+        EngineSpec("local", args.workers).open(_start, (args.drag,)) as engine,
         tqdm(total=args.throws, desc="throws", unit="throw") as bar,
     ):
-        for row in pool.imap(_track, jobs):
+        for row in engine.map(_track, jobs):
             if row is not None:
                 rows.append(row)
                 bar.update()

@@ -6,8 +6,8 @@ reparented and run on. Two emulator workers of a killed experiment were seen her
 each, 70 minutes later, sharing the machine with the next run. So every child this project
 starts watches its parent:
 
-- a compute worker (`gpn_hil.compute.local`, the benchmarks' pools) exits at once, through
-  `exit_with_parent` as its pool initializer;
+- a compute worker (`gpn_hil.compute.local`'s, which the benchmarks use too) exits at once,
+  through `exit_with_parent` as its pool initializer;
 - a daemon started by `gpn_hil.hil.stack.running` (the router, planner, driver, tracker,
   console under `gpn-hil up`, the demo, the experiments) is told its supervisor's pid in
   `SUPERVISOR_ENV`, and `gpn_hil.interface.lifecycle.stop_on_signals` stops it as on SIGTERM

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -46,3 +48,18 @@ def reparented_within(pid: int, parent: int, timeout_s: float) -> bool:
             return False
         time.sleep(0.1)
     return is_running(pid)
+
+
+def killed_owner(script: str) -> tuple[int, int]:
+    """Run `python -c script`, which prints the pid of a process it started and waits; SIGKILL
+    it once that process runs (no handler, no cleanup: as a killed `gpn-hil experiment`), and
+    return the script's pid and the printed one."""
+    owner = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert owner.stdout is not None
+        child = int(owner.stdout.readline())
+        assert is_running(child)
+    finally:
+        owner.kill()
+        owner.wait()
+    return owner.pid, child

@@ -23,7 +23,7 @@ from gpn_hil.learning.collect import CollectConfig, collect, collect_on, start_e
 from gpn_hil.learning.episodes import EpisodeStore
 from gpn_hil.learning.qd_search import SearchConfig
 from tests.compute.conftest import require_ray
-from tests.processes import gone_within, is_running, reparented_within
+from tests.processes import gone_within, killed_owner, reparented_within
 
 ROOT = Path(__file__).resolve().parents[2]
 # Small enough for the suite, big enough that both phases run many tasks on both workers.
@@ -57,29 +57,15 @@ time.sleep(600)
 """
 
 
-def killed_owners_worker(owner: str) -> tuple[int, int]:
-    """Start `owner`, SIGKILL it once its worker runs (no handler, no cleanup: as a killed
-    `gpn-hil experiment`), and return the owner's and the worker's pids."""
-    process = subprocess.Popen([sys.executable, "-c", owner], stdout=subprocess.PIPE, text=True)
-    try:
-        assert process.stdout is not None
-        worker = int(process.stdout.readline())
-        assert is_running(worker)
-    finally:
-        process.kill()
-        process.wait()
-    return process.pid, worker
-
-
 def test_a_killed_job_leaves_no_local_worker_running() -> None:
-    _, worker = killed_owners_worker(ENGINE_OWNER)
+    _, worker = killed_owner(ENGINE_OWNER)
     assert gone_within(worker, timeout_s=60), f"worker {worker} outlived its killed owner"
 
 
 def test_a_bare_pool_worker_outlives_its_killed_owner() -> None:
     # Why the engine's workers watch their owner: without it one runs on, orphaned: adopted
     # by another process and still running.
-    owner, worker = killed_owners_worker(BARE_POOL_OWNER)
+    owner, worker = killed_owner(BARE_POOL_OWNER)
     try:
         assert reparented_within(worker, owner, timeout_s=60)
     finally:

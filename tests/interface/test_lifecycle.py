@@ -17,7 +17,7 @@ import pytest
 
 from gpn_hil.interface.lifecycle import freeze_startup_heap
 from gpn_hil.orphans import SUPERVISOR_ENV, take_supervisor
-from tests.processes import gone_within, is_running
+from tests.processes import gone_within, killed_owner
 
 # A process that closes a fake session whose close takes CLOSE_S, allowing TIMEOUT_S for it.
 CLOSING = """
@@ -175,16 +175,7 @@ with running("gpn_hil.interface.router", "--listen", f"tcp/127.0.0.1:{free_port(
 
 
 def test_a_daemon_the_stack_started_ends_with_its_supervisor() -> None:
-    supervisor = subprocess.Popen(
-        [sys.executable, "-c", ROUTER_SUPERVISOR], stdout=subprocess.PIPE, text=True
-    )
-    try:
-        assert supervisor.stdout is not None
-        router = int(supervisor.stdout.readline())
-        assert is_running(router)
-    finally:
-        supervisor.kill()
-        supervisor.wait()
+    _, router = killed_owner(ROUTER_SUPERVISOR)
     assert gone_within(router, timeout_s=60), f"router {router} outlived its supervisor"
 
 
