@@ -448,9 +448,15 @@ def test_emulated_baxter_holds_when_commands_stop():
 @pytest.mark.parametrize("backend", ["baxter", "ros2_control"])
 def test_planner_driver_robot_tracker_landing(backend, refine):
     """planner → driver → emulated robot on its wire → tracker → landing, retry until hit;
-    with the planner's candidates as sampled and refined."""
+    with the planner's candidates as sampled and refined.
+
+    The flow model, not the planner's default GPN: the GPN's throws are 1.6-2x as sensitive to
+    a joint-speed error at release (benchmarks/landing_sensitivity.py), which the POSITION
+    wire makes on a loaded host, and one CI run saw all 5 of its sampled throws here land
+    28-40 cm off. This test is about the wire's plumbing; the GPN through it is Experiment
+    1r's measurement (docs/real_arms.md)."""
     with (
-        local_stack(backend=backend, refine=refine) as endpoint,
+        local_stack(backend=backend, refine=refine, model=str(shipped.FLOW)) as endpoint,
         open_session(connect=[endpoint]) as session,
     ):
         operator = Operator(session)  # local_stack and Operator wait for the subscriptions
