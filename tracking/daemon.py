@@ -20,7 +20,14 @@ except the emulator's before its ball is at rest: that is the emulator running b
 
 A source that does not number throws (NatNet, a robot's own ground truth) gives events throw id
 0; the daemon then attributes them to the throw the arm driver last reported executing (its
-status on robot/status), which is the throw the planner is waiting for.
+status on robot/status), which is the throw the planner is waiting for. A throw has one final
+event: the first. The tracker re-arms a second after it on such a source, and the same ball, seen
+again while the driver still reports that throw (hopping off the pedestal, rolling into
+something), would look like a second flight; its events are dropped and counted ("event after
+its throw's final event"). In a recorded run through the Baxter wire (`python
+benchmarks/wild_throws.py --record`, 75 throws), 5 throws got a second final event 2–3 s after
+their first, 3 of them "landed" 2.5–3.3 m from where the ball had touched down, 2 "not
+observed", and the planner, still waiting for the arm to finish, took it for the throw's.
 
 Bad input — a payload that does not decode, ground truth with wrong lengths or NaN, invalid
 frames, malformed NatNet packets — is counted by reason, logged and dropped; the daemon keeps
@@ -30,6 +37,7 @@ running. SIGINT/SIGTERM close the zenoh session and exit 0.
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import json
 import logging
@@ -74,6 +82,8 @@ GROUND_TRUTH_MAX_GAP_S = 10.0
 # of sight: the throw's own frames carry its timeout. Only a silence this long (a source that
 # died mid-throw; within the planner's 10 s wait for a landing) ends such a throw.
 GROUND_TRUTH_STALL_S = 5.0
+# What `status()` counts a dropped event of an already finished throw as.
+AFTER_FINAL = "event after its throw's final event"
 
 
 class TrackerDaemon:
@@ -152,6 +162,8 @@ class TrackerDaemon:
                 labels={args.ball_marker_id: BALL_LABEL},
             )
         self._driver_throw = 0
+        # The latest throws with a final event out (ids only grow; a few are plenty).
+        self._finished: collections.deque[int] = collections.deque(maxlen=16)
         self._status_subscriber = session.declare_subscriber(
             messages.DRIVER_STATUS_KEY, self._on_driver_status
         )
@@ -185,6 +197,30 @@ class TrackerDaemon:
         if event.throw_id == 0 and self._driver_throw:
             return dataclasses.replace(event, throw_id=self._driver_throw)
         return event
+
+    def _publish(self, event: LandingEvent) -> bool:
+        """Put an attributed event on tracking/landing, unless its throw (a numbered one) has
+        had its final event: then it is counted and dropped. Whether it went out."""
+        from gpn_hil.interface.landing import landing_to_msg
+
+        if event.throw_id and event.throw_id in self._finished:
+            self.errors[AFTER_FINAL] += 1
+            if event.final:
+                logger.info(
+                    "throw %d: dropped a second final event (%s at %s): its ball, seen again "
+                    "after its landing [%d events dropped so]",
+                    event.throw_id,
+                    event.outcome,
+                    None if event.point is None else np.round(event.point, 3).tolist(),
+                    self.errors[AFTER_FINAL],
+                )
+            return False
+        publisher = self.landing_out if event.final else self.forecast_out
+        publisher.put(messages.encode(landing_to_msg(event)))
+        self.events_published += 1
+        if event.final and event.throw_id:
+            self._finished.append(event.throw_id)
+        return True
 
     def on_truth(self, payload: bytes) -> None:
         """A batch of ground truth: film whatever frames it completes."""
@@ -270,7 +306,6 @@ class TrackerDaemon:
 
     def handle_frame(self, frame: MocapFrame) -> None:
         """Republish a frame and publish what the tracker makes of it."""
-        from gpn_hil.interface.landing import landing_to_msg
         from tracking.wire import frame_to_msg
 
         if self.natnet_server is not None:
@@ -283,10 +318,7 @@ class TrackerDaemon:
         self._last_frame_wall = self._clock()
         self._frames_handled += 1
         for event in map(self._attributed, events):
-            publisher = self.landing_out if event.final else self.forecast_out
-            publisher.put(messages.encode(landing_to_msg(event)))
-            self.events_published += 1
-            if event.final:
+            if self._publish(event) and event.final:
                 logger.info(
                     "throw %d: %s at %s (±%.3f m, %d points)",
                     event.throw_id,
@@ -338,12 +370,9 @@ class TrackerDaemon:
             silent = 0.0
         event = self.tracker.check_timeout(last_time + silent)
         if event is not None:
-            from gpn_hil.interface.landing import landing_to_msg
-
             event = self._attributed(event)
-            self.landing_out.put(messages.encode(landing_to_msg(event)))
-            self.events_published += 1
-            logger.info("throw %d: no landing observed", event.throw_id)
+            if self._publish(event):
+                logger.info("throw %d: no landing observed", event.throw_id)
 
     def status(self) -> dict:
         dropped = dict(self.errors) | {f"frame: {k}": v for k, v in self.tracker.dropped.items()}

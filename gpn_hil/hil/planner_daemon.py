@@ -221,10 +221,25 @@ class PlannerDaemon:
         except messages.MessageError as exc:
             logger.warning("ignored landing event: %s", exc)
             return
-        if event.final:
-            with self._lock:
-                self._landings[event.throw_id] = event
-                self._lock.notify_all()
+        if not event.final:
+            return
+        with self._lock:
+            # The first final event of the throw in flight is its outcome. A later one is the
+            # tracker seeing the ball again after it landed (a hop off the pedestal: 2.5-3.3 m
+            # away through the Baxter wire, where the arm's own end came 2-3 s after the
+            # landing), and one for an earlier throw comes too late to be judged.
+            if event.throw_id != self._throw_id or event.throw_id in self._landings:
+                logger.info(
+                    "ignored a final landing event for throw %d (%s): %s",
+                    event.throw_id,
+                    event.outcome,
+                    "not the throw in flight"
+                    if event.throw_id != self._throw_id
+                    else "its first final event is in",
+                )
+                return
+            self._landings[event.throw_id] = event
+            self._lock.notify_all()
 
     # -- one attempt on the robot -------------------------------------------------------------
 
@@ -319,6 +334,7 @@ class PlannerDaemon:
         with self._lock:
             self._lock.wait_for(lambda: throw_id in self._landings, timeout=self.landing_timeout_s)
             event = self._landings.pop(throw_id, None)
+            self._landings.clear()  # at most a late second event of this throw, never wanted
         if event is None:
             return ExecutionDetail(
                 throw_id, AttemptOutcome.NOT_OBSERVED, None, "no landing event from the tracker"

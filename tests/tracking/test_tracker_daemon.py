@@ -206,6 +206,74 @@ def test_a_batch_stamped_a_day_ahead_does_not_blind_the_tracker(model, floor_thr
         )
 
 
+def test_a_throw_has_one_final_event_however_often_its_ball_is_seen_again(
+    model, floor_throws
+) -> None:
+    """A source that numbers no throws (id 0, as the wire robots) while the driver reports
+    throw 7: its ball lands, and two seconds later the tracker, re-armed, sees a ball fly again
+    (a hop off the pedestal; here another throw's flight): no second final event for 7, and the
+    drop is counted. Once the driver reports throw 8, the same kind of flight is 8's landing."""
+    from tracking.daemon import AFTER_FINAL
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    kinematics = ArmKinematics(model)
+    with (
+        running(TRACKER, "--listen", endpoint, "-v") as daemon,
+        open_session(connect=[endpoint]) as session,
+    ):
+        listener = Listener(session)
+        publisher = truth_publisher(session)
+        driver = session.declare_publisher(
+            messages.DRIVER_STATUS_KEY, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        assert wait_until_matched(driver, timeout=30)
+
+        def driver_reports(throw_id: int) -> None:
+            status = messages.message_type("gpn_hil_msgs/msg/DriverStatus")(
+                header=messages.header(time.time(), "base"),
+                backend="test",
+                state="executing",
+                reason="",
+                throw_id=throw_id,
+                rejected=0,
+            )
+            driver.put(messages.encode(status))
+
+        def send(truth: GroundTruth) -> None:
+            for msg in ground_truth_to_msgs(truth, batch_s=0.01):
+                publisher.put(messages.encode(msg))
+
+        driver_reports(7)
+        first = GroundTruth.from_throw(floor_throws[0], kinematics, throw_id=0, start_time=0.0)
+        again = GroundTruth.from_throw(
+            floor_throws[1], kinematics, throw_id=0, start_time=first.times[-1] + 2.0
+        )
+        send(first)
+        send(again)
+        log = "\n".join
+        assert wait_for(
+            lambda: any("throw 7: dropped a second final event" in line for line in daemon.log),
+            60,
+        ), log(daemon.log)
+        finals = [e for e in listener.events if e.final and e.throw_id == 7]
+        assert len(finals) == 1 and finals[0].outcome == LandingOutcome.LANDED, finals
+        assert np.linalg.norm(finals[0].point - floor_throws[0].landing_point) < 0.01
+        late = [e for e in listener.events if e.throw_id == 7 and (e.time or 0) > again.times[0]]
+        assert not late, late
+        driver_reports(8)
+        third = GroundTruth.from_throw(
+            floor_throws[1], kinematics, throw_id=0, start_time=again.times[-1] + 2.0
+        )
+        send(third)
+        assert wait_for(lambda: listener.final(8) is not None, 60), log(daemon.log)
+        assert listener.final(8).outcome == LandingOutcome.LANDED
+        assert np.linalg.norm(listener.final(8).point - floor_throws[1].landing_point) < 0.01
+        assert wait_for(
+            lambda: listener.status and listener.status[-1]["dropped"].get(AFTER_FINAL, 0) >= 1,
+            60,
+        )
+
+
 def test_natnet_source_republishes_a_motive_stream(model, floor_throws) -> None:
     from tracking.natnet import NatNetServer
 
