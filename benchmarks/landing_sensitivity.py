@@ -14,9 +14,12 @@ shift, by the forward model, when at release
 
 Printed per target with each committed column's landing RMSE (`report/results.json`,
 experiment "1r"), and the rank correlation of each column's RMSE with each sensitivity: a
-column whose errors rank with it errs most where the throws are fragile. Offline, seconds.
+column whose errors rank with it errs most where the throws are fragile. `--robust` takes the
+robust planner's throws instead (`gpn-hil-planner --robust`), against the column that threw
+them ("baxter+gap robust"). Offline, seconds.
 
     python benchmarks/landing_sensitivity.py [--results report/results.json] [--model CKPT]
+        [--robust]
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import torch
 from scipy.stats import spearmanr
 
 from gpn_hil import shipped
+from gpn_hil.experiments.through_stack import COLUMNS
 from gpn_hil.hil.planner_daemon import load_live_sampler
 from gpn_hil.interface.requests import AttemptOutcome
 from gpn_hil.motion.retiming import RetimedThrow
@@ -81,16 +85,24 @@ def main() -> None:
         default=str(shipped.PLANNER_MODEL),
         help="the planner's checkpoint (default: the planner's, which Experiment 1r throws)",
     )
+    parser.add_argument(
+        "--robust",
+        action="store_true",
+        help="the robust planner's throws (gpn-hil-planner --robust), against the columns that "
+        "threw them",
+    )
     args = parser.parse_args()
     experiment = json.loads(args.results.read_text())["experiments"]["1r"]
     targets = np.array(experiment["targets"], float)
+    # Only the columns that threw these throws (the robust planner's differ from the rest).
     columns = {
         name: np.array(column["rmse_m_per_target"], float)
         for name, column in experiment["columns"].items()
+        if COLUMNS[name].robust == args.robust
     }
     torch.set_num_threads(1)  # as the planner daemon: the same draws, bit for bit
     model = BaxterModel()
-    planner = CandidatePlanner(load_live_sampler(args.model), model)
+    planner = CandidatePlanner(load_live_sampler(args.model), model, robust=args.robust)
     forward = ForwardModel(model)
     rng = np.random.default_rng(0)
     velocity, delay = np.zeros(len(targets)), np.zeros(len(targets))

@@ -7,6 +7,10 @@ records per throw, from this process's session on the same router:
 - the landing error (the tracker's landing against the target) and the outcome;
 - the release's lateness (the driver's ExecutionResult.release_time against the command's);
 - the arm's joint velocity at release (emulator ground truth) against the command's, relative;
+- the ball's true flight (emulator ground truth): where it touched down, where its free flight
+  from release would have, how far the tracker's landing was from the true one, and where its
+  path first took a knock (a ball the arm hit after release, or that met something), with the
+  robot's link nearest that point;
 - the JointCommand stream the driver sent the robot while the throw ran (`baxter_keys`'s
   "command" key): the longest gap between two commands, and how many gaps exceeded twice the
   command period.
@@ -24,6 +28,7 @@ a share of one core (Linux: read from /proc).
 
     python benchmarks/wild_throws.py [--column baxter+gap] [--throws 3] [--wild 0.3]
         [--load none|busy|busy-nice] [--favour wire_robot|driver|tracker|planner|router]
+        [--robust] [--record FILE.mcap]
         [--results report/results.json] [--json FILE]
     python benchmarks/wild_throws.py --summarise FILE   # a saved run's rows, printed again
 
@@ -43,6 +48,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import fcl
 import numpy as np
 from process_cpu import CpuMeter, descendants, module_of, renice  # this folder's
 from wire_landing_error import Recorder  # this folder's: the same recording
@@ -51,10 +57,13 @@ from gpn_hil import shipped
 from gpn_hil.drivers.baxter import BaxterConfig
 from gpn_hil.experiments.through_stack import COLUMNS, GAP_SEED, REQUEST_TIMEOUT_S, TAU
 from gpn_hil.hil.operator import Operator
+from gpn_hil.hil.recording import Recorder as SessionRecorder
 from gpn_hil.hil.stack import local_stack
 from gpn_hil.interface.bus import open_session
 from gpn_hil.interface.requests import AttemptOutcome
 from gpn_hil.interface.ros1 import baxter_keys
+from gpn_hil.robot.baxter import BaxterModel
+from gpn_hil.robot.geometry import robot_geometry
 
 STACK_MODULES = ("gpn_hil.", "robot_emulator.", "tracking.")
 # --favour: the stack process put ahead of the busy loops (nice FAVOURED_NICE; root only).
@@ -125,12 +134,23 @@ def favour(module: str) -> None:
 
 
 def run(
-    column: str, targets: np.ndarray, throws: int, load: str, favoured: str | None = None
+    column: str,
+    targets: np.ndarray,
+    throws: int,
+    load: str,
+    favoured: str | None = None,
+    robust: bool = False,
+    record: Path | None = None,
 ) -> list[dict]:
     """One row per throw: target index, seed, error, outcome (and reason), lateness, velocity
     error, command gaps; prints the stack processes' CPU use. `favoured`: a `FAVOURABLE` name,
-    the one stack process put ahead of everything else on the host."""
-    backend, with_gap, fast, driver_config = COLUMNS[column]
+    the one stack process put ahead of everything else on the host. `robust`: the planner runs
+    with --robust. `record`: every contract key of the session goes to this MCAP file
+    (`gpn_hil.hil.recording`), the tracker's frames and landings with the ground truth."""
+    backend, with_gap, fast, driver_config, column_robust = COLUMNS[column]
+    robust = robust or column_robust
+    model = BaxterModel()
+    ball = (model.ball_radius, model.config.gravity)
     period = 1.0 / BaxterConfig(**(driver_config or {})).rate_hz  # the driver's command period
     rows = []
     with (
@@ -138,12 +158,14 @@ def run(
             backend=backend,
             fast=fast,
             model=str(shipped.PLANNER_MODEL),
+            robust=robust,
             reality_gap={"seed": GAP_SEED} if with_gap else None,
             driver_config=driver_config,
         ) as endpoint,
         open_session(connect=[endpoint]) as session,
     ):
         recorder, stream, operator = Recorder(session), CommandStream(session), Operator(session)
+        recording = SessionRecorder(session, record) if record is not None else None
         if favoured is not None:
             favour(FAVOURABLE[favoured])
         meter = CpuMeter()
@@ -159,6 +181,8 @@ def run(
                     done = time.time()
                     row = {"target": index, "seed": seed, "error": np.nan, "late_ms": np.nan}
                     row |= {"velocity": np.nan, "max_gap_ms": np.nan, "long_gaps": 0}
+                    row |= {"truth": np.nan, "free": np.nan, "tracked": np.nan}
+                    row |= {"departed_s": np.nan, "departed_xyz": [np.nan] * 3}
                     row["outcome"] = str(attempts[0].outcome) if attempts else str(result.status)
                     row["reason"] = attempts[0].reason if attempts else result.reason
                     attempt = attempts[0] if attempts else None
@@ -170,6 +194,7 @@ def run(
                         if execution is not None:
                             row["late_ms"] = 1e3 * (execution.release_time - command.release_time)
                         row["velocity"] = recorder.velocity_error(attempt.throw_id, asked)
+                        row |= flight_figures(recorder.flight(asked, *ball), target, attempt)
                         gaps = stream.gaps_between(received, done)
                         if len(gaps):
                             row["max_gap_ms"] = 1e3 * float(gaps.max())
@@ -188,25 +213,49 @@ def run(
         operator.close()
         stream.close()
         recorder.close()
+        if recording is not None:
+            print(f"recorded: {recording.close()}")
     return rows
+
+
+def flight_figures(flight: dict, target: np.ndarray, attempt) -> dict:
+    """A row's ground-truth fields from `Recorder.flight`: the true touchdown's and the free
+    flight's distances from the target, the tracked landing's from the true touchdown, m, and
+    where the path first took a knock."""
+    if not flight:
+        return {}
+    touchdown = np.asarray(flight["touchdown"], float)
+    tracked = np.nan
+    if attempt.observed is not None and attempt.outcome in LANDED:
+        tracked = float(np.linalg.norm(np.asarray(attempt.observed, float) - touchdown))
+    return {
+        "truth": float(np.linalg.norm(touchdown - target)),
+        "free": float(np.linalg.norm(np.asarray(flight["free_landing"]) - target)),
+        "tracked": tracked,
+        "departed_s": flight["departed_s"],
+        "departed_xyz": np.asarray(flight["departed_xyz"], float).tolist(),
+        "departed_q": np.asarray(flight["departed_q"], float).tolist(),
+    }
 
 
 def summary(rows: list[dict]) -> str:
     """Medians (and the velocity's p90) of a set of throws' figures."""
 
     def of(field: str, q: float = 50) -> float:
-        values = np.array([row[field] for row in rows], float)
+        values = np.array([row.get(field, np.nan) for row in rows], float)
         return float(np.nanpercentile(values, q)) if np.isfinite(values).any() else np.nan
 
     return (
         f"landing error median {100 * of('error'):.1f} cm, release late {of('late_ms'):.1f} ms, "
         f"joint velocity off {100 * of('velocity'):.0f} % (p90 {100 * of('velocity', 90):.0f} "
-        f"%), longest command gap {of('max_gap_ms'):.1f} ms (medians)"
+        f"%), longest command gap {of('max_gap_ms'):.1f} ms, true touchdown "
+        f"{100 * of('truth'):.1f} cm off, tracked {100 * of('tracked'):.1f} cm from it (medians)"
     )
 
 
 def describe(rows: list[dict], targets: np.ndarray, wild: float) -> None:
     """Print all throws, the wild ones (farther than `wild` off, or not landed) and the rest."""
+    surfaces = RobotSurfaces(BaxterModel())
     error = np.array([row["error"] for row in rows], float)
     landed = np.isfinite(error)
     print(
@@ -230,6 +279,57 @@ def describe(rows: list[dict], targets: np.ndarray, wild: float) -> None:
             f"{100 * row['velocity']:.0f} %, longest command gap {row['max_gap_ms']:.1f} ms, "
             f"{row['long_gaps']} long gaps"
         )
+        print("      " + ground_truth(row, surfaces))
+
+
+class RobotSurfaces:
+    """The robot's collision shapes (the URDF's, as python-fcl checks them), posed at a joint
+    configuration: which one a ball at a point is nearest, to name what a deflected ball met."""
+
+    def __init__(self, model: BaxterModel) -> None:
+        self.geometry = robot_geometry(model)
+        self.ball = fcl.Sphere(model.ball_radius)
+        self.objects = [fcl.CollisionObject(shape.fcl_geometry()) for shape in self.geometry.shapes]
+
+    def nearest(self, q: np.ndarray, point: np.ndarray) -> tuple[str, float]:
+        """(link, m) the shape nearest a ball centred at `point` with the right arm at `q`
+        (7,), and the gap between their surfaces (0 or less: touching)."""
+        kinematics = self.geometry.kinematics
+        frames = kinematics.joint_frames(np.asarray(q, float)[None])
+        ball = fcl.CollisionObject(self.ball, fcl.Transform(np.asarray(point, float)))
+        best = ("nothing", np.inf)
+        for shape, body in zip(self.geometry.shapes, self.objects, strict=True):
+            pose = kinematics.link_pose(shape.link, frames)
+            world = (pose if pose.ndim == 2 else pose[0]) @ shape.origin
+            body.setTransform(fcl.Transform(world[:3, :3], world[:3, 3]))
+            gap = fcl.distance(ball, body, fcl.DistanceRequest(), fcl.DistanceResult())
+            if gap < best[1]:
+                best = (shape.link, float(gap))
+        return best
+
+
+def ground_truth(row: dict, surfaces: RobotSurfaces) -> str:
+    """What the emulator's ground truth says of a throw: where the ball truly touched down,
+    where its free flight from release would have, how far the tracker's landing was from the
+    true one, and where its path first took a knock (hit by the arm, or met something)."""
+    if not np.isfinite(row.get("truth", np.nan)):
+        return "ground truth: none recorded (no release seen, or a run from before it was)"
+    text = (
+        f"ground truth: touched down {100 * row['truth']:.1f} cm off, its free flight from "
+        f"release {100 * row['free']:.1f} cm off, tracked {100 * row['tracked']:.1f} cm from "
+        "the true touchdown"
+    )
+    if np.isfinite(row["departed_s"]):
+        x, y, z = row["departed_xyz"]
+        text += (
+            f"; knocked {1e3 * row['departed_s']:.0f} ms after release at "
+            f"({x:+.2f}, {y:+.2f}, {z:.2f}) m"
+        )
+        if "departed_q" in row:  # not in runs from before it was recorded
+            q, point = np.array(row["departed_q"]), np.array(row["departed_xyz"])
+            link, gap = surfaces.nearest(q, point)
+            text += f", {100 * gap:.1f} cm from the robot's {link} (nearest)"
+    return text
 
 
 def main() -> None:
@@ -244,8 +344,17 @@ def main() -> None:
         help=f"put this one stack process at nice {FAVOURED_NICE} (root only): with --load busy, "
         "whether its CPU is what the throws need",
     )
+    parser.add_argument(
+        "--robust",
+        action="store_true",
+        help="the planner sends the throws least moved by joint speeds off at release "
+        "(gpn-hil-planner --robust) instead of Experiment 1r's",
+    )
     parser.add_argument("--results", type=Path, default=Path("report/results.json"))
     parser.add_argument("--json", type=Path, help="also write every row here")
+    parser.add_argument(
+        "--record", type=Path, metavar="MCAP", help="record the session's every key to this file"
+    )
     parser.add_argument(
         "--summarise", type=Path, metavar="JSON", help="print a saved run's rows (--json) again"
     )
@@ -254,7 +363,7 @@ def main() -> None:
     if args.summarise:
         describe(json.loads(args.summarise.read_text()), targets, args.wild)
         return
-    rows = run(args.column, targets, args.throws, args.load, args.favour)
+    rows = run(args.column, targets, args.throws, args.load, args.favour, args.robust, args.record)
     describe(rows, targets, args.wild)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))

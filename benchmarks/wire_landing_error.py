@@ -53,6 +53,13 @@ CONFIGS = {
 }
 
 
+# The ball's release state is fitted to its first FIT_S of flight; an acceleration more than
+# CONTACT_ACCELERATION (m/s²) from gravity's between two 1 ms samples is a knock: a contact
+# (`Recorder.flight`). Air drag on the ball is under 1 m/s² at its speeds.
+FIT_S = 0.02
+CONTACT_ACCELERATION = 30.0
+
+
 class Recorder:
     """The throw commands, execution results and ground-truth samples of a session."""
 
@@ -60,7 +67,8 @@ class Recorder:
         self.lock = threading.Lock()
         self.commands: dict[int, tuple[float, object]] = {}  # throw id → (received, command)
         self.executions: dict[int, object] = {}
-        self.truth: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # times, arm, phases
+        # times, arm, phases, ball
+        self.truth: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self.subscribers = [
             session.declare_subscriber(messages.THROW_KEY, self._on_command),
             session.declare_subscriber(messages.EXECUTION_KEY, self._on_execution),
@@ -80,20 +88,68 @@ class Recorder:
     def _on_truth(self, sample) -> None:
         truth = messages.decode(sample.payload.to_bytes(), "gpn_hil_msgs/msg/BallGroundTruth")
         arm = np.asarray(truth.arm_positions, float).reshape(-1, 7)
+        ball = np.asarray(truth.ball_positions, float).reshape(-1, 3)
         with self.lock:
-            self.truth.append((np.asarray(truth.times, float), arm, np.asarray(truth.phases)))
+            self.truth.append((np.asarray(truth.times, float), arm, np.asarray(truth.phases), ball))
+
+    def _samples(self) -> tuple[np.ndarray, ...]:
+        """All ground-truth samples so far, in time order: times, arm, phases, ball."""
+        with self.lock:
+            truth = list(self.truth)
+        times, arm, phases, ball = (np.concatenate(parts) for parts in zip(*truth, strict=True))
+        order = np.argsort(times, kind="stable")
+        return times[order], arm[order], phases[order], ball[order]
+
+    def flight(self, after: float, radius: float, gravity: float) -> dict[str, object]:
+        """What the ball truly did in the first release after `after` (wall clock), from the
+        emulator's 1 kHz ground truth: where it first touched the floor ('touchdown', (2,) m),
+        where a free ball would have landed from its first FIT_S of flight ('free_landing':
+        the release state as the arm gave it), and where and when its path first took a knock,
+        an acceleration more than CONTACT_ACCELERATION away from gravity's between two samples
+        after the fit's window ('departed_s' after release, 'departed_xyz', and the arm's joint
+        angles then, 'departed_q' (7,); NaN if it took none before touching the floor): a ball
+        the arm hit after release, or that met anything in the air (air drag, a few per cent of
+        g, bends the path smoothly and is no knock). Empty if no release was seen."""
+        times, arm, phases, ball = self._samples()
+        late = np.flatnonzero((times[1:] > after) & (phases[:-1] == 0) & (phases[1:] == 1))
+        if not len(late):
+            return {}
+        k = late[0] + 1
+        t = times[k:] - times[k]
+        path = ball[k:]
+        fit = t <= FIT_S
+        # Least squares for p0, v0 with known gravity: p(t) + ½ g t² ẑ = p0 + v0 t.
+        lifted = path[fit] + 0.5 * gravity * np.outer(t[fit] ** 2, [0.0, 0.0, 1.0])
+        design = np.column_stack([np.ones(fit.sum()), t[fit]])
+        (p0, v0), *_ = np.linalg.lstsq(design, lifted, rcond=None)
+        height = p0[2] - radius
+        fall = (v0[2] + np.sqrt(v0[2] ** 2 + 2.0 * gravity * max(height, 0.0))) / gravity
+        down = np.flatnonzero(path[:, 2] <= radius + 0.002)
+        end = down[0] if len(down) else len(path) - 1
+        # Second differences on the (possibly uneven) sample times, up to the touchdown.
+        dt = np.diff(t[: end + 1])
+        velocity = np.diff(path[: end + 1], axis=0) / np.maximum(dt, 1e-9)[:, None]
+        middle = 0.5 * (dt[1:] + dt[:-1])
+        acceleration = np.diff(velocity, axis=0) / np.maximum(middle, 1e-9)[:, None]
+        acceleration[:, 2] += gravity
+        knocked = np.linalg.norm(acceleration, axis=1) > CONTACT_ACCELERATION
+        # After the fit's window (the fingers opening may touch the ball as it leaves).
+        knocks = np.flatnonzero(knocked & (t[1:end] > FIT_S))
+        departed = knocks[0] + 1 if len(knocks) else None
+        return {
+            "touchdown": path[end, :2],
+            "free_landing": p0[:2] + v0[:2] * fall,
+            "departed_s": float(t[departed]) if departed is not None else np.nan,
+            "departed_xyz": path[departed] if departed is not None else np.full(3, np.nan),
+            "departed_q": arm[k + departed] if departed is not None else np.full(7, np.nan),
+        }
 
     def velocity_error(self, throw_id: int, after: float) -> float:
         """|q̇ at release − commanded q̇| / |commanded q̇| for a throw whose command arrived at
         `after` (wall clock): the first held → flying sample after it is the release."""
         with self.lock:
             _, command = self.commands[throw_id]
-            truth = list(self.truth)
-        times = np.concatenate([t for t, _, _ in truth])
-        arm = np.concatenate([a for _, a, _ in truth])
-        phases = np.concatenate([p for _, _, p in truth])
-        order = np.argsort(times, kind="stable")
-        times, arm, phases = times[order], arm[order], phases[order]
+        times, arm, phases, _ = self._samples()
         late = np.flatnonzero((times[1:] > after) & (phases[:-1] == 0) & (phases[1:] == 1))
         if not len(late):
             return float("nan")

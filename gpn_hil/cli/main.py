@@ -472,6 +472,7 @@ def _up(args: argparse.Namespace) -> int:
             model=args.model,
             echo=args.verbose,
             backend=args.backend,
+            robust=args.robust,
             reality_gap=gap.to_config() if gap is not None else None,
             console_port=args.console_port if args.console else None,
             log_dir=logs,
@@ -481,7 +482,9 @@ def _up(args: argparse.Namespace) -> int:
             robot = ", the emulated robot on its wire" if BACKENDS[args.backend].wire_robot else ""
             print(
                 f"stack up on {args.endpoint}: router{robot}, gpn-hil-driver ({args.backend}), "
-                "gpn-hil-tracker, gpn-hil-planner. Ctrl-C stops it."
+                "gpn-hil-tracker, gpn-hil-planner"
+                + (" (robust)" if args.robust else "")
+                + ". Ctrl-C stops it."
             )
             if gap is not None:
                 print(gap.describe())
@@ -942,6 +945,12 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="router endpoint")
     up.add_argument("--fast", action="store_true", help="emulator faster than real time")
     up.add_argument("--model", help="generative model checkpoint for the planner")
+    up.add_argument(
+        "--robust",
+        action="store_true",
+        help="the planner sends, of its candidates on the target, the throw least moved by "
+        "joint speeds off at release (gpn-hil-planner --robust): for a Baxter in POSITION mode",
+    )
     up.add_argument(
         "--backend",
         choices=BACKENDS,

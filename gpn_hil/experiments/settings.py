@@ -9,7 +9,14 @@ from dataclasses import dataclass
 from typing import Any
 
 # The stacks Experiment 1 is thrown through for Fig. 2's third column (`through_stack.COLUMNS`).
-STACK_COLUMNS = ("emulator", "emulator+gap", "baxter", "baxter+gap", "baxter-velocity+gap")
+STACK_COLUMNS = (
+    "emulator",
+    "emulator+gap",
+    "baxter",
+    "baxter+gap",
+    "baxter-velocity+gap",
+    "baxter+gap robust",
+)
 
 
 class SettingsError(ValueError):

@@ -8,8 +8,8 @@ local_stack`): each throw is a one-attempt request to the live planner with its 
 (the experiments' GPN, `Context.gpn`, refined: the planner's default model, and the paper's
 column is its GPN's too),
 executed by the driver and seen landing by the tracker. The same requests go to every column,
-so the planner sends the same throw to each (a request's candidates depend only on its target
-and seed):
+so the planner sends the same throw to each but the last (a request's candidates depend only
+on its target and seed):
 
 - **emulator**: the in-process pybullet driver, ideal (the other experiments' world);
 - **emulator+gap**: the same with the reality gap ('baxter' preset, seed 0);
@@ -17,7 +17,11 @@ and seed):
   shipped `deploy/baxter.json`) to the pybullet Baxter impersonating the robot on its wire
   (`robot_emulator.wire_robots`), in real time;
 - **baxter+gap**: the same robot with the reality gap: the stand-in for the real Baxter;
-- **baxter-velocity+gap**: the same, the driver streaming VELOCITY at 500 Hz instead.
+- **baxter-velocity+gap**: the same, the driver streaming VELOCITY at 500 Hz instead;
+- **baxter+gap robust**: baxter+gap with the planner's `--robust` order (of its candidates on
+  the target, the throw whose landing moves least when the joints are off their commanded
+  speeds at release, `gpn_hil.throw.sensitivity`): other throws than the columns before it,
+  chosen for the POSITION mode's error.
 
 Per column and target: the RMSE of the tracked landings, the diversity of the throws sent (the
 forward model's flights of the executed policies: the tracker reports landings, not whole
@@ -30,6 +34,7 @@ from __future__ import annotations
 import hashlib
 from functools import cache, partial
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib
 
@@ -50,13 +55,26 @@ from gpn_hil.throw.measures import diversity, harmonic_mean
 
 TAU = 0.1  # a throw "within τ" in the summary, m
 GAP_SEED = 0
-# column: (backend, with the reality gap, fast (not real time), driver config)
-COLUMNS: dict[str, tuple[str, bool, bool, dict | None]] = {
-    "emulator": ("emulator", False, True, None),
-    "emulator+gap": ("emulator", True, True, None),
-    "baxter": ("baxter", False, False, None),
-    "baxter+gap": ("baxter", True, False, None),
-    "baxter-velocity+gap": ("baxter", True, False, {"mode": "VELOCITY", "rate_hz": 500}),
+
+
+class StackColumn(NamedTuple):
+    """How one column's stack runs: the arm driver's backend, the reality gap on, the emulator
+    faster than real time, the driver's config, and the planner's --robust order."""
+
+    backend: str
+    gap: bool
+    fast: bool
+    driver_config: dict | None = None
+    robust: bool = False
+
+
+COLUMNS: dict[str, StackColumn] = {
+    "emulator": StackColumn("emulator", False, True),
+    "emulator+gap": StackColumn("emulator", True, True),
+    "baxter": StackColumn("baxter", False, False),
+    "baxter+gap": StackColumn("baxter", True, False),
+    "baxter-velocity+gap": StackColumn("baxter", True, False, {"mode": "VELOCITY", "rate_hz": 500}),
+    "baxter+gap robust": StackColumn("baxter", True, False, robust=True),
 }
 assert tuple(COLUMNS) == STACK_COLUMNS  # the settings validate against the same names
 REAL = "baxter+gap"  # the column that stands in for the paper's real Baxter
@@ -73,16 +91,17 @@ def throw_column(ctx: Context, label: str) -> dict[str, np.ndarray]:
     seen by the tracker), 'error' (m, NaN if not landed), 'observed' (T·n, 2) landing (NaN),
     'policy' (T·n, 15) the throw sent (NaN if none), 'outcome' and 'reason' (str).
     """
-    backend, with_gap, fast, driver_config = COLUMNS[label]
-    gap = {"seed": GAP_SEED} if with_gap else None
+    column = COLUMNS[label]
+    gap = {"seed": GAP_SEED} if column.gap else None
     rows: list[tuple] = []
     with (
         local_stack(
-            backend=backend,
-            fast=fast,
+            backend=column.backend,
+            fast=column.fast,
             model=str(ctx.gpn),
+            robust=column.robust,
             reality_gap=gap,
-            driver_config=driver_config,
+            driver_config=column.driver_config,
         ) as endpoint,
         open_session(connect=[endpoint]) as session,
     ):
@@ -210,7 +229,7 @@ def run(ctx: Context) -> dict:
     columns: dict[str, dict[str, np.ndarray]] = {}
     summaries: dict[str, dict] = {}
     for label in s.stack_columns:
-        backend, with_gap, fast, config = COLUMNS[label]
+        column = COLUMNS[label]
         key = ctx.key(
             "grid",
             "seed",
@@ -219,10 +238,7 @@ def run(ctx: Context) -> dict:
             # driver's and the emulated arm's are.
             extra=[
                 label,
-                backend,
-                with_gap,
-                fast,
-                config,
+                *column,
                 GAP_SEED,
                 f"GPN@{ctx.sampler_digests['GPN']}@{ctx.refiner_digest}",
                 f"stack@{stack_code_digest()}",

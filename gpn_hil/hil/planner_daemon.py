@@ -134,6 +134,9 @@ class PlannerDaemon:
             the next attempt that needs it. False: the attempt is refused, and every later one too
             until the operator homes the arm.
         home_timeout_s: how long that homing may take.
+        robust: of the refined candidates on the target, send first the one whose landing
+            moves least when the joints are off their commanded speeds at release
+            (`CandidatePlanner`'s `robust`): for an arm in POSITION mode.
     """
 
     def __init__(
@@ -145,11 +148,12 @@ class PlannerDaemon:
         refine: bool = True,
         home_when_away: bool = True,
         home_timeout_s: float = 60.0,
+        robust: bool = False,
     ) -> None:
         self.session = session
         self.sampler = sampler
         self.planner = CandidatePlanner(
-            sampler, BaxterModel(), candidates=candidates, refine=refine
+            sampler, BaxterModel(), candidates=candidates, refine=refine, robust=robust
         )
         self.landing_timeout_s = landing_timeout_s
         self.inbox: queue.Queue = queue.Queue()
@@ -522,6 +526,15 @@ def build_parser() -> argparse.ArgumentParser:
         "it); --no-home-when-away refuses the attempt and leaves homing to the operator "
         "(gpn-hil home) (default: home)",
     )
+    parser.add_argument(
+        "--robust",
+        action="store_true",
+        help="of the refined candidates on the target, send first the throw whose landing moves "
+        "least when the joints are off their commanded speeds at release, instead of the one the "
+        "refiner changed least: for an arm that infers its joint velocities from position "
+        "commands (Baxter in POSITION mode); the throws to one target then look more alike "
+        "(docs/real_arms.md has both measured); needs --refine",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log every attempt")
     add_endpoint_arguments(parser)
     return parser
@@ -556,7 +569,10 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of `gpn-hil-planner`."""
     from gpn_hil.learning.generative.base import CheckpointError
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.robust and not args.refine:
+        parser.error("--robust orders the refined candidates; it cannot go with --no-refine")
     configure_logging(args.verbose)
     # First: it takes the supervisor's variable from the environment before torch's threads
     # could read it.
@@ -583,10 +599,12 @@ def main(argv: list[str] | None = None) -> int:
             args.candidates,
             refine=args.refine,
             home_when_away=args.home_when_away,
+            robust=args.robust,
         )
         daemon.warm_up()
         freeze_startup_heap()
-        print(f"gpn-hil-planner ({sampler.meta['model']}): ready", flush=True)
+        ordering = ", robust" if args.robust else ""
+        print(f"gpn-hil-planner ({sampler.meta['model']}{ordering}): ready", flush=True)
         while not stop.is_set():
             try:
                 daemon.poll()

@@ -155,6 +155,7 @@ def local_stack(
     echo: bool = False,
     backend: str = "emulator",
     refine: bool = True,
+    robust: bool = False,
     reality_gap: str | bool | Mapping[str, object] | None = None,
     console_port: int | None = None,
     log_dir: Path | None = None,
@@ -176,7 +177,8 @@ def local_stack(
     talks to the pybullet Baxter impersonating that robot on its wire protocol
     (`robot_emulator.wire_robots`), in real time. Yields the endpoint clients connect to.
 
-    `refine=False` starts the planner with --no-refine (candidates as sampled).
+    `refine=False` starts the planner with --no-refine (candidates as sampled); `robust=True`
+    with --robust (the refined candidates least sensitive to joint-speed errors first).
 
     `reality_gap` is the emulated arm's: "baxter" (the preset), true, or a mapping of
     `robot_emulator.reality_gap.RealityGap` fields such as {"seed": 3}; None or false: no gap.
@@ -206,6 +208,7 @@ def local_stack(
     driver_args = [*connect, "-v", "--backend", backend, *(["--fast"] if fast else [])]
     planner_args = [*connect, "-v", *(["--model", model] if model else [])]
     planner_args += [] if refine else ["--no-refine"]
+    planner_args += ["--robust"] if robust else []
     settings = dict(driver_config or {})
     if BACKENDS[backend].wire_robot:
         # The "robot" here is the pybullet emulation on this same host, whose 100 Hz joint

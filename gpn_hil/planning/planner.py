@@ -7,7 +7,8 @@
    known obstacles (`gpn_hil.planning.refine.CandidateRefiner`; `refine=False` skips this);
 3. predict each landing with the forward model and order by distance to the *target* (refined
    candidates on it to within the refiner's tolerance: those the refiner's proxies find clear
-   and in range first, the least changed first);
+   and in range first, the least changed first, or with `robust` the least moved by joint
+   speeds off at release);
 4. drop every candidate that already failed (no repeats) and, given obstacle evidence
    (`gpn_hil.planning.evidence`), every one whose predicted flight passes through an inferred
    region; then, best first, retime with ruckig and check with python-fcl against the known
@@ -62,6 +63,7 @@ from gpn_hil.planning.evidence import Evidence
 from gpn_hil.planning.refine import CandidateRefiner
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
+from gpn_hil.throw.sensitivity import speed_sensitivity
 from gpn_hil.throw.touchdown import TouchdownPoints
 
 logger = logging.getLogger(__name__)
@@ -125,7 +127,8 @@ class PlanTimes:
     """Where one `CandidatePlanner.plan` call spent its time, s (wall clock, all rounds).
 
     Attributes:
-        sampling: drawing the candidates from the model. refining: `CandidateRefiner`.
+        sampling: drawing the candidates from the model. refining: `CandidateRefiner`, and a
+            robust planner's sensitivities.
         checking: ruckig retiming and python-fcl checks, and the body proxy's order of the
             rest once a best candidate failed.
     """
@@ -175,6 +178,11 @@ class CandidatePlanner:
             of the rest that the refiner's body proxy finds clear of the torso and pedestal,
             within each rank of their distance from the target (unrefined candidates' distinct
             distances leave no ranks to order within).
+        robust: refining, of the candidates on the target try first those whose landing moves
+            least when the joints are off their commanded speeds at release
+            (`gpn_hil.throw.sensitivity`), instead of the least changed by the refiner: for an
+            arm that infers its joint velocities from position commands. It costs diversity:
+            the least sensitive throws to a target look alike (`docs/real_arms.md`).
 
     Attributes:
         touchdown_points: where a ball can touch down clear of the robot's pedestal (the
@@ -191,7 +199,13 @@ class CandidatePlanner:
         rounds: int = 3,
         refine: bool = True,
         body_order: bool = True,
+        robust: bool = False,
     ) -> None:
+        if robust and not refine:
+            raise ValueError(
+                "robust orders the refined candidates on the target; it needs refine=True"
+            )
+        self.robust = robust
         self.sampler = sampler
         self.model = model
         self.candidates, self.check_batch, self.rounds = candidates, check_batch, rounds
@@ -282,8 +296,15 @@ class CandidatePlanner:
                     screened += int(crossing.sum())
                 started = time.perf_counter()
                 refinement = self.refiner.refine(policies, target, avoid)
-                refining += time.perf_counter() - started
                 policies, predicted = refinement.policies, refinement.landing
+                # Least changed (the model's own throws, as diverse as it samples them), or,
+                # robust, least moved by joint speeds off at release.
+                tiebreak = (
+                    np.nan_to_num(speed_sensitivity(self.forward, policies), nan=np.inf)
+                    if self.robust
+                    else refinement.change
+                )
+                refining += time.perf_counter() - started
                 beside = float(np.linalg.norm(refinement.touchdown - target))
                 if beside > 1e-3:
                     logger.info(
@@ -298,10 +319,11 @@ class CandidatePlanner:
                 off = np.linalg.norm(predicted - refinement.touchdown, axis=1)
                 error = np.where(np.isfinite(off), off, np.inf)
                 # Within the refiner's tolerance every candidate is on that point: try first
-                # those the proxies find clear and in range, and of them the least changed.
+                # those the proxies find clear and in range, and of them the least changed (or
+                # least sensitive).
                 doubtful = (refinement.clearance < 0) | ~refinement.in_range
                 rank = np.maximum(error, self.refiner.tolerance)
-                ranking = np.lexsort((refinement.change, doubtful, rank))
+                ranking = np.lexsort((tiebreak, doubtful, rank))
                 if self._body_proxy is not None:
                     reorder = partial(self._body_clear_first, policies, rank)
             clear = np.ones(len(policies), dtype=bool)

@@ -109,6 +109,27 @@ class ArmKinematics:
             "joint_axes": axes,
         }
 
+    def point_jacobian(
+        self, q: np.ndarray, offset_in_tool: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """World position and linear-velocity Jacobian of a point fixed in the right_gripper
+        frame.
+
+        Args:
+            q: (N, 7) joint angles, rad.
+            offset_in_tool: (3,) point in the right_gripper frame, m.
+
+        Returns:
+            positions (N, 3) m and Jacobian columns (N, 7, 3): row j is the point's velocity,
+            m/s, per rad/s of joint j.
+        """
+        frames = self.forward(q)
+        point = frames["tool_position"] + frames["tool_rotation"] @ np.asarray(
+            offset_in_tool, float
+        )
+        lever = point[:, None, :] - frames["joint_origins"]  # (N, 7, 3)
+        return point, np.cross(frames["joint_axes"], lever)
+
     def point_state(
         self, q: np.ndarray, qd: np.ndarray, offset_in_tool: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -122,11 +143,6 @@ class ArmKinematics:
         Returns:
             positions (N, 3) m and velocities (N, 3) m/s.
         """
-        frames = self.forward(q)
-        point = frames["tool_position"] + frames["tool_rotation"] @ np.asarray(
-            offset_in_tool, float
-        )
-        lever = point[:, None, :] - frames["joint_origins"]  # (N, 7, 3)
-        columns = np.cross(frames["joint_axes"], lever)  # (N, 7, 3) Jacobian columns
+        point, columns = self.point_jacobian(q, offset_in_tool)
         velocity = np.einsum("nij,ni->nj", columns, np.atleast_2d(np.asarray(qd, float)))
         return point, velocity

@@ -49,6 +49,19 @@ def test_the_planner_refines_unless_told_not_to() -> None:
     assert "--refine, --no-refine" in planner_parser().format_help()
 
 
+def test_the_robust_order_is_asked_for_and_needs_refinement(capsys) -> None:
+    from gpn_hil.hil.planner_daemon import build_parser as planner_parser
+    from gpn_hil.hil.planner_daemon import main
+
+    assert planner_parser().parse_args([]).robust is False
+    assert planner_parser().parse_args(["--robust"]).robust is True
+    # Refused before the planner loads a model or joins a bus.
+    with pytest.raises(SystemExit) as refused:
+        main(["--robust", "--no-refine"])
+    assert refused.value.code == 2
+    assert "--robust orders the refined candidates" in capsys.readouterr().err
+
+
 def test_the_planner_integrates_a_flow_model_in_fewer_steps(capsys) -> None:
     from gpn_hil.hil.planner_daemon import LIVE_FLOW_STEPS, load_live_sampler, main
 

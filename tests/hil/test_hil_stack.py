@@ -242,15 +242,38 @@ def test_a_refused_throw_writes_no_png(stack, tmp_path) -> None:
     assert out.read_bytes() == b"an earlier throw's picture"
 
 
+def first_throw(target: tuple[float, float], seed: int, robust: bool) -> np.ndarray:
+    """The policy the stack's planner sends first for a one-target request at `seed`: the same
+    planner, sampler and seed in-process."""
+    planner = CandidatePlanner(
+        load_live_sampler(str(shipped.PLANNER_MODEL)), BaxterModel(), robust=robust
+    )
+    plans: list[Plan] = []
+
+    def execute(number: int, plan: Plan):
+        plans.append(plan)
+        return 0, AttemptOutcome.MISS, plan.predicted, ""
+
+    RetryLoop(planner, execute, np.array(target), 0.1, 1, seed=seed).run()
+    return plans[0].throw.policy
+
+
 def test_up_brings_the_stack_up_and_shuts_it_down_on_ctrl_c() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with running("gpn_hil.cli", "up", "--endpoint", endpoint, "--fast", ready="stack up") as up:
+    up_robust = ("up", "--endpoint", endpoint, "--fast", "--robust")
+    with running("gpn_hil.cli", *up_robust, ready="stack up") as up:
         with open_session(connect=[endpoint]) as session:
             operator = Operator(session)  # "stack up" comes after local_stack's checks
-            result, _ = operator.throw((1.5, 0.0), 0.1, 5, seed=2, timeout_s=120)
+            result, attempts = operator.throw((1.5, 0.0), 0.1, 5, seed=0, timeout_s=120)
             operator.close()
         assert result.status == RequestStatus.HIT
+        assert any("gpn-hil-planner (robust)" in line for line in up.log), up.log
     assert up.returncode == 0 and "stack stopped" in up.log[-1]
+    # --robust reached the planner: its first throw is the robust order's, not the default's
+    # (at this target and seed, 4.3 cm against 8.1 cm for joint speeds 10 % off).
+    robust, default = (first_throw((1.5, 0.0), 0, robust) for robust in (True, False))
+    np.testing.assert_allclose(attempts[0].policy, robust, rtol=0, atol=1e-9)
+    assert not np.allclose(robust, default)
 
 
 def test_up_places_the_world_file_and_the_world_key_replaces_it(tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ from gpn_hil.planning.planner import (
     checking_batches,
     policy_key,
 )
+from gpn_hil.throw.sensitivity import speed_sensitivity
 
 TARGET = np.array([1.0, -0.5])  # a densely covered part of the repertoire's landing area
 TAU = 0.1
@@ -324,6 +325,47 @@ def test_a_refining_planner_puts_the_candidate_on_the_target(make_planner, sprea
     np.testing.assert_allclose(forward.predict(plan.throw.policy).landing[0], plan.predicted)
     assert np.linalg.norm(plan.predicted - TARGET) < 0.01
     assert not any(np.array_equal(plan.throw.policy, p) for p in spread)
+
+
+def test_a_robust_planner_sends_the_least_speed_sensitive_candidate_on_the_target(
+    make_planner, repertoire, forward
+) -> None:
+    policies, landing = repertoire
+    nearest = policies[np.argsort(np.linalg.norm(landing - TARGET, axis=1))[:24]]
+    planners = {
+        robust: make_planner(FixedSampler(nearest), refine=True, robust=robust, candidates=24)
+        for robust in (False, True)
+    }
+    plans = {
+        robust: p.plan(TARGET, TARGET, rng=np.random.default_rng(0))
+        for robust, p in planners.items()
+    }
+    assert all(plan is not None and plan.refused == 0 for plan in plans.values())
+    # The candidates the ranking orders: refined onto the target, clear and in range.
+    refiner = planners[True].refiner
+    refinement = refiner.refine(nearest, TARGET, ())
+    on_target = (
+        (np.linalg.norm(refinement.landing - TARGET, axis=1) <= refiner.tolerance)
+        & (refinement.clearance >= 0)
+        & refinement.in_range
+    )
+    sensitivity = speed_sensitivity(forward, refinement.policies[on_target])
+    assert on_target.sum() >= 10
+    sent = {
+        robust: speed_sensitivity(forward, plan.throw.policy)[0] for robust, plan in plans.items()
+    }
+    assert sent[True] == pytest.approx(sensitivity.min(), rel=1e-9)
+    # The default sends the least changed instead, here a more sensitive one.
+    least_changed = refinement.policies[on_target][np.argmin(refinement.change[on_target])]
+    np.testing.assert_allclose(plans[False].throw.policy, least_changed)
+    assert sent[False] > 1.2 * sent[True]
+    for plan in plans.values():
+        assert np.linalg.norm(plan.predicted - TARGET) <= refiner.tolerance
+
+
+def test_robust_needs_refinement(model, sampler) -> None:
+    with pytest.raises(ValueError, match="needs refine=True"):
+        CandidatePlanner(sampler, model, refine=False, robust=True)
 
 
 def test_with_refinement_misses_shift_the_aim_until_a_hit(make_loop, make_planner, sampler):

@@ -75,6 +75,21 @@ def test_fk_and_point_velocity_match_pybullet(model: BaxterModel, bullet, rng) -
         np.testing.assert_allclose(velocities[i], jacobian @ qd[i], atol=1e-6)
 
 
+def test_the_point_jacobian_is_the_derivative_of_the_point(model: BaxterModel, rng) -> None:
+    kinematics = ArmKinematics(model)
+    q = rng.uniform(model.limits.lower, model.limits.upper, size=(20, 7))
+    offset = np.array([0.01, -0.02, 0.03])
+    point, columns = kinematics.point_jacobian(q, offset)
+    assert point.shape == (20, 3) and columns.shape == (20, 7, 3)
+    step = 1e-6
+    for joint in range(7):
+        nudge = np.zeros(7)
+        nudge[joint] = step
+        ahead, _ = kinematics.point_jacobian(q + nudge, offset)
+        behind, _ = kinematics.point_jacobian(q - nudge, offset)
+        np.testing.assert_allclose((ahead - behind) / (2 * step), columns[:, joint], atol=1e-6)
+
+
 def test_flight_closed_form_agrees_with_integration_and_lands_at_radius() -> None:
     rng = np.random.default_rng(0)
     p0 = rng.uniform([-0.5, -0.5, 0.8], [0.5, 0.5, 1.8], size=(50, 3))
