@@ -13,10 +13,12 @@ shift, by the forward model, when at release
   gap's mean release delay, `robot_emulator/reality_gap.py`).
 
 Printed per target with each committed column's landing RMSE (`report/results.json`,
-experiment "1r"), and the rank correlation of each column's RMSE with each sensitivity: a
-column whose errors rank with it errs most where the throws are fragile. `--robust` takes the
+experiment "1r"), the medians over the targets with the throws' diversity (as Experiment 1
+measures it, from their forward-model flights), and the rank correlation of each column's RMSE
+with each sensitivity: a column whose errors rank with it errs most where the throws are
+fragile. `--robust` takes the
 robust planner's throws instead (`gpn-hil-planner --robust`), against the column that threw
-them ("baxter+gap robust"). Offline, seconds.
+them ("baxter+gap+robust"). Offline, seconds.
 
     python benchmarks/landing_sensitivity.py [--results report/results.json] [--model CKPT]
         [--robust]
@@ -40,6 +42,7 @@ from gpn_hil.motion.retiming import RetimedThrow
 from gpn_hil.planning.planner import CandidatePlanner, Plan, RetryLoop
 from gpn_hil.robot.baxter import BaxterModel
 from gpn_hil.throw.forward_model import ForwardModel
+from gpn_hil.throw.measures import diversity
 from gpn_hil.throw.policy import POSITIONS, RELEASE_TIME, VELOCITIES
 
 VELOCITY_ERROR = 0.10  # relative, per joint (sd)
@@ -98,7 +101,7 @@ def main() -> None:
     columns = {
         name: np.array(column["rmse_m_per_target"], float)
         for name, column in experiment["columns"].items()
-        if COLUMNS[name].robust == args.robust
+        if name in COLUMNS and COLUMNS[name].robust == args.robust
     }
     torch.set_num_threads(1)  # as the planner daemon: the same draws, bit for bit
     model = BaxterModel()
@@ -106,12 +109,15 @@ def main() -> None:
     forward = ForwardModel(model)
     rng = np.random.default_rng(0)
     velocity, delay = np.zeros(len(targets)), np.zeros(len(targets))
+    spread = np.zeros(len(targets))
     for index, target in enumerate(targets):
-        per_throw = [
-            shifts(forward, planned_throw(planner, target, seed), rng)
-            for seed in range(experiment["throws_per_target"])
+        throws = [
+            planned_throw(planner, target, seed) for seed in range(experiment["throws_per_target"])
         ]
+        per_throw = [shifts(forward, throw, rng) for throw in throws]
         velocity[index], delay[index] = np.mean(per_throw, axis=0)
+        sent = forward.predict(np.array([throw.policy for throw in throws]), validate=False)
+        spread[index] = diversity(forward.ball_waypoints(sent))
     names = list(columns)
     print(
         f"landing shift (cm, mean of {experiment['throws_per_target']} throws) for joint "
@@ -125,6 +131,12 @@ def main() -> None:
         print(
             f"({x:+.2f}, {y:+.2f}) {100 * velocity[index]:6.1f} {100 * delay[index]:6.1f}  {cells}"
         )
+    print(
+        f"median over the targets: {100 * np.median(velocity):.1f} cm for the speeds, "
+        f"{100 * np.median(delay):.1f} cm for the late release; the throws' diversity "
+        f"(Experiment 1's, of their forward-model flights) {np.mean(spread):.3f} m mean, "
+        f"{np.median(spread):.3f} m median"
+    )
     print("rank correlation of each column's RMSE with the speed / the late-release shift:")
     for name in names:
         by_speed = spearmanr(velocity, columns[name])

@@ -147,20 +147,21 @@ def run(
     the one stack process put ahead of everything else on the host. `robust`: the planner runs
     with --robust. `record`: every contract key of the session goes to this MCAP file
     (`gpn_hil.hil.recording`), the tracker's frames and landings with the ground truth."""
-    backend, with_gap, fast, driver_config, column_robust = COLUMNS[column]
-    robust = robust or column_robust
+    stack = COLUMNS[column]
     model = BaxterModel()
     ball = (model.ball_radius, model.config.gravity)
-    period = 1.0 / BaxterConfig(**(driver_config or {})).rate_hz  # the driver's command period
+    period = (
+        1.0 / BaxterConfig(**(stack.driver_config or {})).rate_hz
+    )  # the driver's command period
     rows = []
     with (
         local_stack(
-            backend=backend,
-            fast=fast,
+            backend=stack.backend,
+            fast=stack.fast,
             model=str(shipped.PLANNER_MODEL),
-            robust=robust,
-            reality_gap={"seed": GAP_SEED} if with_gap else None,
-            driver_config=driver_config,
+            robust=robust or stack.robust,
+            reality_gap={"seed": GAP_SEED} if stack.gap else None,
+            driver_config=stack.driver_config,
         ) as endpoint,
         open_session(connect=[endpoint]) as session,
     ):
@@ -182,7 +183,7 @@ def run(
                     row = {"target": index, "seed": seed, "error": np.nan, "late_ms": np.nan}
                     row |= {"velocity": np.nan, "max_gap_ms": np.nan, "long_gaps": 0}
                     row |= {"truth": np.nan, "free": np.nan, "tracked": np.nan}
-                    row |= {"departed_s": np.nan, "departed_xyz": [np.nan] * 3}
+                    row |= {"knock_s": np.nan, "knock_xyz": [np.nan] * 3}
                     row["outcome"] = str(attempts[0].outcome) if attempts else str(result.status)
                     row["reason"] = attempts[0].reason if attempts else result.reason
                     attempt = attempts[0] if attempts else None
@@ -232,9 +233,9 @@ def flight_figures(flight: dict, target: np.ndarray, attempt) -> dict:
         "truth": float(np.linalg.norm(touchdown - target)),
         "free": float(np.linalg.norm(np.asarray(flight["free_landing"]) - target)),
         "tracked": tracked,
-        "departed_s": flight["departed_s"],
-        "departed_xyz": np.asarray(flight["departed_xyz"], float).tolist(),
-        "departed_q": np.asarray(flight["departed_q"], float).tolist(),
+        "knock_s": flight["knock_s"],
+        "knock_xyz": np.asarray(flight["knock_xyz"], float).tolist(),
+        "knock_q": np.asarray(flight["knock_q"], float).tolist(),
     }
 
 
@@ -293,7 +294,8 @@ class RobotSurfaces:
 
     def nearest(self, q: np.ndarray, point: np.ndarray) -> tuple[str, float]:
         """(link, m) the shape nearest a ball centred at `point` with the right arm at `q`
-        (7,), and the gap between their surfaces (0 or less: touching)."""
+        (7,), and the gap between their surfaces (0 or less: touching; python-fcl gives −1 for
+        shapes that overlap)."""
         kinematics = self.geometry.kinematics
         frames = kinematics.joint_frames(np.asarray(q, float)[None])
         ball = fcl.CollisionObject(self.ball, fcl.Transform(np.asarray(point, float)))
@@ -312,23 +314,28 @@ def ground_truth(row: dict, surfaces: RobotSurfaces) -> str:
     """What the emulator's ground truth says of a throw: where the ball truly touched down,
     where its free flight from release would have, how far the tracker's landing was from the
     true one, and where its path first took a knock (hit by the arm, or met something)."""
-    if not np.isfinite(row.get("truth", np.nan)):
+    if not np.isfinite(row.get("free", np.nan)):
         return "ground truth: none recorded (no release seen, or a run from before it was)"
-    text = (
-        f"ground truth: touched down {100 * row['truth']:.1f} cm off, its free flight from "
-        f"release {100 * row['free']:.1f} cm off, tracked {100 * row['tracked']:.1f} cm from "
-        "the true touchdown"
+    touched = (
+        f"touched down {100 * row['truth']:.1f} cm off"
+        if np.isfinite(row["truth"])
+        else "not seen touching the floor"
     )
-    if np.isfinite(row["departed_s"]):
-        x, y, z = row["departed_xyz"]
+    text = (
+        f"ground truth: {touched}, its free flight from release {100 * row['free']:.1f} cm "
+        f"off, tracked {100 * row['tracked']:.1f} cm from the true touchdown"
+    )
+    if np.isfinite(row.get("knock_s", np.nan)):
+        x, y, z = row["knock_xyz"]
         text += (
-            f"; knocked {1e3 * row['departed_s']:.0f} ms after release at "
+            f"; knocked {1e3 * row['knock_s']:.0f} ms after release at "
             f"({x:+.2f}, {y:+.2f}, {z:.2f}) m"
         )
-        if "departed_q" in row:  # not in runs from before it was recorded
-            q, point = np.array(row["departed_q"]), np.array(row["departed_xyz"])
+        if "knock_q" in row:  # not in runs from before it was recorded
+            q, point = np.array(row["knock_q"]), np.array(row["knock_xyz"])
             link, gap = surfaces.nearest(q, point)
-            text += f", {100 * gap:.1f} cm from the robot's {link} (nearest)"
+            near = "touching" if gap <= 0 else f"{100 * gap:.1f} cm from"
+            text += f", {near} the robot's {link} (nearest)"
     return text
 
 

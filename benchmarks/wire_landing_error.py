@@ -102,14 +102,21 @@ class Recorder:
 
     def flight(self, after: float, radius: float, gravity: float) -> dict[str, object]:
         """What the ball truly did in the first release after `after` (wall clock), from the
-        emulator's 1 kHz ground truth: where it first touched the floor ('touchdown', (2,) m),
-        where a free ball would have landed from its first FIT_S of flight ('free_landing':
-        the release state as the arm gave it), and where and when its path first took a knock,
-        an acceleration more than CONTACT_ACCELERATION away from gravity's between two samples
-        after the fit's window ('departed_s' after release, 'departed_xyz', and the arm's joint
-        angles then, 'departed_q' (7,); NaN if it took none before touching the floor): a ball
-        the arm hit after release, or that met anything in the air (air drag, a few per cent of
-        g, bends the path smoothly and is no knock). Empty if no release was seen."""
+        emulator's 1 kHz ground truth:
+
+        - 'touchdown' (2,) m: where it first touched the floor (NaN if it has not, as far as
+          the samples go);
+        - 'free_landing' (2,) m: where a drag-free ball would have landed from its first FIT_S
+          of flight, the release state as the arm gave it (with the gap's drag it lands a
+          little short of that);
+        - 'knock_s' (s after release), 'knock_xyz' (3,) m and 'knock_q' (7,) the arm's joint
+          angles then: the first knock after the fit's window, an acceleration more than
+          CONTACT_ACCELERATION from gravity's between two samples (a ball the arm hit after
+          release, or that met anything; air drag, a few per cent of g, bends the path
+          smoothly and is no knock); NaN if it took none before touching the floor.
+
+        Empty if no release was seen.
+        """
         times, arm, phases, ball = self._samples()
         late = np.flatnonzero((times[1:] > after) & (phases[:-1] == 0) & (phases[1:] == 1))
         if not len(late):
@@ -126,22 +133,23 @@ class Recorder:
         fall = (v0[2] + np.sqrt(v0[2] ** 2 + 2.0 * gravity * max(height, 0.0))) / gravity
         down = np.flatnonzero(path[:, 2] <= radius + 0.002)
         end = down[0] if len(down) else len(path) - 1
-        # Second differences on the (possibly uneven) sample times, up to the touchdown.
-        dt = np.diff(t[: end + 1])
-        velocity = np.diff(path[: end + 1], axis=0) / np.maximum(dt, 1e-9)[:, None]
+        # Second differences on the (possibly uneven) sample times, before the touchdown's
+        # sample (the floor's own contact is no knock).
+        dt = np.diff(t[:end])
+        velocity = np.diff(path[:end], axis=0) / np.maximum(dt, 1e-9)[:, None]
         middle = 0.5 * (dt[1:] + dt[:-1])
         acceleration = np.diff(velocity, axis=0) / np.maximum(middle, 1e-9)[:, None]
         acceleration[:, 2] += gravity
         knocked = np.linalg.norm(acceleration, axis=1) > CONTACT_ACCELERATION
         # After the fit's window (the fingers opening may touch the ball as it leaves).
-        knocks = np.flatnonzero(knocked & (t[1:end] > FIT_S))
-        departed = knocks[0] + 1 if len(knocks) else None
+        knocks = np.flatnonzero(knocked & (t[1 : end - 1] > FIT_S))
+        knock = knocks[0] + 1 if len(knocks) else None
         return {
-            "touchdown": path[end, :2],
+            "touchdown": path[end, :2] if len(down) else np.full(2, np.nan),
             "free_landing": p0[:2] + v0[:2] * fall,
-            "departed_s": float(t[departed]) if departed is not None else np.nan,
-            "departed_xyz": path[departed] if departed is not None else np.full(3, np.nan),
-            "departed_q": arm[k + departed] if departed is not None else np.full(7, np.nan),
+            "knock_s": float(t[knock]) if knock is not None else np.nan,
+            "knock_xyz": path[knock] if knock is not None else np.full(3, np.nan),
+            "knock_q": arm[k + knock] if knock is not None else np.full(7, np.nan),
         }
 
     def velocity_error(self, throw_id: int, after: float) -> float:

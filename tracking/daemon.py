@@ -208,7 +208,8 @@ class TrackerDaemon:
             if event.final:
                 logger.info(
                     "throw %d: dropped a second final event (%s at %s): its ball, seen again "
-                    "after its landing [%d events dropped so]",
+                    "after its landing [%d events of finished throws dropped so far, forecasts "
+                    "too]",
                     event.throw_id,
                     event.outcome,
                     None if event.point is None else np.round(event.point, 3).tolist(),

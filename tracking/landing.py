@@ -64,7 +64,9 @@ class LandingSettings:
         min_flight_s: a flight that stops in the air sooner than this after it began was the
             arm's motion, not a throw, and is forgotten.
         min_observations: the fewest flight points a landing may be estimated from.
-        rest_margin_m: a flight that ends within this of resting height ended on the floor.
+        rest_margin_m: a flight that ends within this of resting height ended on the floor, and
+            one must start higher than this above it (a ball rolling on the floor fits a
+            parabola over a window, as well as the marker noise allows).
         min_speed: m/s; a ball slower than this at the start of a window is not flying.
         confirm_s: how long after a flight stops in the air the ball is watched to confirm it
             was blocked.
@@ -252,7 +254,12 @@ class LandingEstimator:
             fit.add(t, p)
         worst = max(np.linalg.norm(p - fit.predict(t)) for t, p in self._window)
         moving = np.linalg.norm(fit.velocity(time)) >= s.min_speed
-        if worst <= s.start_tolerance * s.noise_m and moving:
+        # A ball rolling on the floor is no flight, though over one window a parabola fits its
+        # straight path to within a millimetre or two: seen far from the cameras (0.7 mm
+        # noise), 17 of 20 simulated rolls at 1 m/s were taken for a flight and "landed"
+        # (tests/tracking/test_tracking.py).
+        aloft = max(p[2] for _, p in self._window) - self.resting_height > s.rest_margin_m
+        if worst <= s.start_tolerance * s.noise_m and moving and aloft:
             self._fit, self._points = fit, list(self._window)
             self._window = []
             return self._forecast()

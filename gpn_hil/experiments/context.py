@@ -35,7 +35,7 @@ from gpn_hil.motion.obstacles import BoxObstacle, OcclusionSettings, occlusion_c
 from gpn_hil.planning import planner, refine, refine_kernels
 from gpn_hil.robot import geometry, kinematics
 from gpn_hil.robot.baxter import BaxterModel
-from gpn_hil.throw import landing_projection, policy, torch_model, touchdown
+from gpn_hil.throw import landing_projection, policy, sensitivity, torch_model, touchdown
 
 # Methods sampled from a distribution, in the order they are reported. "GPN+R" is the GPN's
 # samples refined onto the target, clear of known obstacles and of the robot's own body
@@ -170,6 +170,8 @@ class Context:
         self.refiner_digest = _code_digest(
             refine, refine_kernels, touchdown, geometry, refined_sampler, planner
         )
+        # And a robust planner's order (Experiment 1r's robust column).
+        self.sensitivity_digest = _code_digest(sensitivity)
         self.sampler_digests = {
             name: sampler_digest(sampler)
             for name, sampler in self.samplers.items()

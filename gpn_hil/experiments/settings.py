@@ -15,7 +15,7 @@ STACK_COLUMNS = (
     "baxter",
     "baxter+gap",
     "baxter-velocity+gap",
-    "baxter+gap robust",
+    "baxter+gap+robust",
 )
 
 

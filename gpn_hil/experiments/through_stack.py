@@ -8,8 +8,8 @@ local_stack`): each throw is a one-attempt request to the live planner with its 
 (the experiments' GPN, `Context.gpn`, refined: the planner's default model, and the paper's
 column is its GPN's too),
 executed by the driver and seen landing by the tracker. The same requests go to every column,
-so the planner sends the same throw to each but the last (a request's candidates depend only
-on its target and seed):
+so the planner sends the same throw to each but the robust one (a request's candidates depend
+only on its target and seed):
 
 - **emulator**: the in-process pybullet driver, ideal (the other experiments' world);
 - **emulator+gap**: the same with the reality gap ('baxter' preset, seed 0);
@@ -18,7 +18,7 @@ on its target and seed):
   (`robot_emulator.wire_robots`), in real time;
 - **baxter+gap**: the same robot with the reality gap: the stand-in for the real Baxter;
 - **baxter-velocity+gap**: the same, the driver streaming VELOCITY at 500 Hz instead;
-- **baxter+gap robust**: baxter+gap with the planner's `--robust` order (of its candidates on
+- **baxter+gap+robust**: baxter+gap with the planner's `--robust` order (of its candidates on
   the target, the throw whose landing moves least when the joints are off their commanded
   speeds at release, `gpn_hil.throw.sensitivity`): other throws than the columns before it,
   chosen for the POSITION mode's error.
@@ -74,7 +74,7 @@ COLUMNS: dict[str, StackColumn] = {
     "baxter": StackColumn("baxter", False, False),
     "baxter+gap": StackColumn("baxter", True, False),
     "baxter-velocity+gap": StackColumn("baxter", True, False, {"mode": "VELOCITY", "rate_hz": 500}),
-    "baxter+gap robust": StackColumn("baxter", True, False, robust=True),
+    "baxter+gap+robust": StackColumn("baxter", True, False, robust=True),
 }
 assert tuple(COLUMNS) == STACK_COLUMNS  # the settings validate against the same names
 REAL = "baxter+gap"  # the column that stands in for the paper's real Baxter
@@ -242,6 +242,7 @@ def run(ctx: Context) -> dict:
                 GAP_SEED,
                 f"GPN@{ctx.sampler_digests['GPN']}@{ctx.refiner_digest}",
                 f"stack@{stack_code_digest()}",
+                *([f"sensitivity@{ctx.sensitivity_digest}"] if column.robust else []),
             ],
         )
         columns[label] = ctx.cached(f"stack-{label}", key, partial(throw_column, ctx, label))

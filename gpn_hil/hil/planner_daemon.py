@@ -3,7 +3,7 @@
 It answers JSON requests on planner/requests (schema below) with the retry-until-hit loop of
 `gpn_hil.planning.planner`: each attempt is sampled, filtered, retimed and sent to the arm driver
 as a ThrowCommand on robot/right_arm/throw, kept alive by a 20 Hz heartbeat, and judged by the
-tracker's final landing event for that throw. Every attempt goes out on planner/attempts as it
+tracker's first final landing event for that throw. Every attempt goes out on planner/attempts as it
 finishes, and one result per request on planner/results.
 
 Request (version 1):
@@ -158,7 +158,11 @@ class PlannerDaemon:
         self.landing_timeout_s = landing_timeout_s
         self.inbox: queue.Queue = queue.Queue()
         self._lock = threading.Condition()
+        # The first final landing event of the throw in flight (`_throw_id`, bumped under
+        # `_lock` before the throw is sent), until it is judged (`_judged`); the landing
+        # callback reads both from zenoh's thread.
         self._landings: dict[int, LandingEvent] = {}
+        self._judged: int | None = None
         self._throw_id = int(time.time() * 10) % 2**30
         self.arm = ArmClient(session)
         self.home_timeout_s = home_timeout_s
@@ -232,14 +236,13 @@ class PlannerDaemon:
             # tracker seeing the ball again after it landed (a hop off the pedestal: 2.5-3.3 m
             # away through the Baxter wire, where the arm's own end came 2-3 s after the
             # landing), and one for an earlier throw comes too late to be judged.
-            if event.throw_id != self._throw_id or event.throw_id in self._landings:
+            in_flight = event.throw_id == self._throw_id
+            if not in_flight or event.throw_id in self._landings or event.throw_id == self._judged:
                 logger.info(
                     "ignored a final landing event for throw %d (%s): %s",
                     event.throw_id,
                     event.outcome,
-                    "not the throw in flight"
-                    if event.throw_id != self._throw_id
-                    else "its first final event is in",
+                    "its first final event is in" if in_flight else "not the throw in flight",
                 )
                 return
             self._landings[event.throw_id] = event
@@ -249,8 +252,9 @@ class PlannerDaemon:
 
     def execute(self, number: int, plan: Plan) -> ExecutionDetail:
         """Send a plan through the arm client and judge it (see `RetryLoop.execute`)."""
-        self._throw_id += 1
-        throw_id = self._throw_id
+        with self._lock:
+            self._throw_id += 1
+            throw_id = self._throw_id
         times = plan.times
         logger.info(
             "attempt %d planned: sampling %.1f ms, refining %.1f ms, checking %.1f ms "
@@ -318,8 +322,9 @@ class PlannerDaemon:
             if homing.ended_short:  # the arm did not follow: do not move it again unchecked
                 self._homing_failure = homing.message
             raise CommandRefusedError(f"{refusal}; homing the arm failed: {homing.message}")
-        self._throw_id += 1
-        throw_id = self._throw_id
+        with self._lock:
+            self._throw_id += 1
+            throw_id = self._throw_id
         execution = self.arm.run(throw_id, sent.trajectory, sent.release_time, abort=self._abort)
         self._homing_failure = ""
         return throw_id, execution, f"homed the arm first ({refusal})"
@@ -338,7 +343,7 @@ class PlannerDaemon:
         with self._lock:
             self._lock.wait_for(lambda: throw_id in self._landings, timeout=self.landing_timeout_s)
             event = self._landings.pop(throw_id, None)
-            self._landings.clear()  # at most a late second event of this throw, never wanted
+            self._judged = throw_id
         if event is None:
             return ExecutionDetail(
                 throw_id, AttemptOutcome.NOT_OBSERVED, None, "no landing event from the tracker"

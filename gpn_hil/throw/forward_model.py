@@ -55,6 +55,12 @@ class ForwardModel:
             policies[:, POSITIONS], policies[:, VELOCITIES], self._ball_offset
         )
 
+    def release_jacobian(self, policies: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ball centre at release (N, 3), m, and its velocity per joint speed (N, 7, 3): row j
+        is the ball's velocity, m/s, per rad/s of joint j, for (N, 15) policies."""
+        policies = np.atleast_2d(policies)
+        return self.kinematics.point_jacobian(policies[:, POSITIONS], self._ball_offset)
+
     def predict(self, policies: np.ndarray, validate: bool = True) -> ThrowPrediction:
         """Landing points of policies.
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from gpn_hil.throw.ballistics import flight_to_floor
 from gpn_hil.throw.forward_model import ForwardModel
-from gpn_hil.throw.policy import POSITIONS, VELOCITIES
+from gpn_hil.throw.policy import VELOCITIES
 
 # σ of the relative joint-speed error the ordering is computed for; the ranking it gives does
 # not depend on it (the shift is proportional to σ), only the printed sizes do.
@@ -43,8 +43,7 @@ def speed_sensitivity(
     policies = np.atleast_2d(np.asarray(policies, float))
     n = len(policies)
     model = forward.model
-    offset = np.asarray(model.config.ball.offset_in_gripper, float)
-    position, columns = forward.kinematics.point_jacobian(policies[:, POSITIONS], offset)
+    position, columns = forward.release_jacobian(policies)
     # The ball's velocity from each joint alone, (7, N, 3), and from all of them.
     per_joint = np.moveaxis(columns * policies[:, VELOCITIES, None], 1, 0)
     velocity = per_joint.sum(axis=0)

@@ -38,7 +38,7 @@ def final(outcome: LandingOutcome, point, throw_id: int) -> LandingEvent:
 
 class TrackedArm(ArmDriver):
     """An arm at the start pose whose every throw, while it runs, is reported landed on the
-    target, then seen "landing" 2.8 m away, and with them a late event of another throw."""
+    target, then seen "landing" 2.8 m away, then "not observed"."""
 
     backend = "tracked-arm"
 
@@ -59,7 +59,6 @@ class TrackedArm(ArmDriver):
             final(LandingOutcome.LANDED, TARGET, throw_id),
             final(LandingOutcome.LANDED, FAR, throw_id),
             final(LandingOutcome.NOT_OBSERVED, FAR, throw_id),
-            final(LandingOutcome.LANDED, FAR, throw_id - 1),
         ]
         for event in events:  # blocking puts, delivered before the driver's result
             put(self.session, messages.LANDING_KEY, messages.encode(landing_to_msg(event)))

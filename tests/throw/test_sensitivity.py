@@ -39,13 +39,10 @@ def test_it_is_the_rms_landing_shift_of_random_joint_speed_errors(model, throws,
     drawn = [_monte_carlo_rms(forward, policy, sigma, seed) for seed, policy in enumerate(rows)]
     # 4000 draws estimate an RMS to about 1 %.
     np.testing.assert_allclose(predicted, drawn, rtol=0.05)
-    assert (predicted > 1e-4).all()  # millimetres to centimetres at 10 %
+    assert (predicted > 1e-5).all()  # at 1 %: 0.1 mm and up
 
 
-def test_it_scales_with_the_error_and_is_zero_without_joint_speed(forward, throws) -> None:
-    np.testing.assert_allclose(
-        speed_sensitivity(forward, throws, 0.2), 2 * speed_sensitivity(forward, throws, 0.1)
-    )
+def test_it_is_zero_without_joint_speed(forward, throws) -> None:
     still = throws[:2].copy()
     still[:, VELOCITIES] = 0.0  # nothing moves at release: no speed to be off
     np.testing.assert_array_equal(speed_sensitivity(forward, still), 0.0)

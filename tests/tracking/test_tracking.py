@@ -17,7 +17,7 @@ from gpn_hil.robot.kinematics import ArmKinematics
 from tracking.cameras import ring_rig
 from tracking.frames import BALL_LABEL, Marker, MocapFrame
 from tracking.ground_truth import FLYING, HELD, GroundTruth
-from tracking.landing import LandingEstimator
+from tracking.landing import LandingEstimator, LandingSettings
 from tracking.mocap import EmulatedMocap, MocapSettings
 from tracking.tracker import BallTracker
 from tracking.triangulation import triangulate
@@ -244,6 +244,23 @@ def test_landing_estimator_ignores_a_still_ball() -> None:
         assert estimator.update(k / 120, np.array([0.5, 0.2, 1.2])) is None
 
 
+@pytest.mark.parametrize("noise_m", [0.0007, 0.001])
+def test_a_ball_rolling_on_the_floor_is_no_flight(noise_m: float) -> None:
+    # Through the Baxter wire a ball that had landed rolled on at 1 m/s (no rolling friction),
+    # and far from the cameras (0.7 mm marker noise there) a parabola fitted its straight path
+    # over one start window: the re-armed tracker reported it "landed" 2.5-3.3 m from where it
+    # had touched down. Before the rule that a flight starts off the floor, 17 of these 20
+    # rolls at 0.7 mm, and all 20 at 1 mm, gave a landing.
+    settings = LandingSettings()
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        estimator = LandingEstimator(settings)
+        for t in np.arange(0.0, 3.0, 1 / 120):
+            rolling = np.array([-1.4 - 0.3 * t, 3.0 + 1.0 * t, settings.ball_radius])
+            event = estimator.update(t, rolling + rng.normal(0.0, noise_m, 3))
+            assert event is None or not event.final, (seed, t, event)
+
+
 def test_a_slow_swing_before_a_drop_is_not_a_blocked_ball(model, emulator) -> None:
     # Repertoire throw 12901 swings slowly and lets go at 4 cm/s: for 175 ms its swing passes
     # the start-of-flight and gravity checks, then stops "in the air". Watching on shows the
@@ -267,7 +284,6 @@ def test_a_ball_bent_by_air_drag_is_tracked_to_its_landing(model) -> None:
     follows it to the floor, within a centimetre."""
     from robot_emulator.reality_gap import RealityGap
     from robot_emulator.world import BaxterEmulator, EmulatorConfig
-    from tracking.landing import LandingSettings
 
     kinematics = ArmKinematics(model)
     config = EmulatorConfig(reality_gap=RealityGap.only(drag=True))
