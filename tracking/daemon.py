@@ -22,9 +22,9 @@ A source that does not number throws (NatNet, a robot's own ground truth) gives 
 0; the daemon then attributes them to the throw the arm driver last reported executing (its
 status on robot/status), which is the throw the planner is waiting for. A throw has one final
 event: the first. The tracker re-arms a second after it on such a source, and the same ball, seen
-again while the driver still reports that throw (hopping off the pedestal, rolling into
-something), would look like a second flight; its events are dropped and counted ("event after
-its throw's final event"). In a recorded run through the Baxter wire (`python
+again while the driver still reports that throw (bouncing, or rolling on and taken for a flight,
+`tracking.landing`), would look like a second throw; its events are dropped and counted ("event
+after its throw's final event"). In a recorded run through the Baxter wire (`python
 benchmarks/wild_throws.py --record`, 75 throws), 5 throws got a second final event 2–3 s after
 their first, 3 of them "landed" 2.5–3.3 m from where the ball had touched down, 2 "not
 observed", and the planner, still waiting for the arm to finish, took it for the throw's.

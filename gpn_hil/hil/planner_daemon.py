@@ -159,10 +159,10 @@ class PlannerDaemon:
         self.inbox: queue.Queue = queue.Queue()
         self._lock = threading.Condition()
         # The first final landing event of the throw in flight (`_throw_id`, bumped under
-        # `_lock` before the throw is sent), until it is judged (`_judged`); the landing
+        # `_lock` before the throw is sent), until it is judged (`_judged_throw`); the landing
         # callback reads both from zenoh's thread.
         self._landings: dict[int, LandingEvent] = {}
-        self._judged: int | None = None
+        self._judged_throw: int | None = None
         self._throw_id = int(time.time() * 10) % 2**30
         self.arm = ArmClient(session)
         self.home_timeout_s = home_timeout_s
@@ -233,11 +233,15 @@ class PlannerDaemon:
             return
         with self._lock:
             # The first final event of the throw in flight is its outcome. A later one is the
-            # tracker seeing the ball again after it landed (a hop off the pedestal: 2.5-3.3 m
-            # away through the Baxter wire, where the arm's own end came 2-3 s after the
-            # landing), and one for an earlier throw comes too late to be judged.
+            # tracker seeing the ball again after it landed (rolling on, taken for a flight:
+            # 2.5-3.3 m away through the Baxter wire, where the arm's own end came 2-3 s after
+            # the landing), and one for an earlier throw comes too late to be judged.
             in_flight = event.throw_id == self._throw_id
-            if not in_flight or event.throw_id in self._landings or event.throw_id == self._judged:
+            if (
+                not in_flight
+                or event.throw_id in self._landings
+                or event.throw_id == self._judged_throw
+            ):
                 logger.info(
                     "ignored a final landing event for throw %d (%s): %s",
                     event.throw_id,
@@ -343,7 +347,7 @@ class PlannerDaemon:
         with self._lock:
             self._lock.wait_for(lambda: throw_id in self._landings, timeout=self.landing_timeout_s)
             event = self._landings.pop(throw_id, None)
-            self._judged = throw_id
+            self._judged_throw = throw_id
         if event is None:
             return ExecutionDetail(
                 throw_id, AttemptOutcome.NOT_OBSERVED, None, "no landing event from the tracker"

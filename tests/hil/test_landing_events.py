@@ -1,6 +1,6 @@
 """Which landing event judges a throw: the first final one of the throw in flight.
 
-The tracker may see a ball again after it landed (a hop off the pedestal, re-armed on a source
+The tracker may see a ball again after it landed (rolling on, re-armed on a source
 that numbers no throws) while the arm is still finishing, and a late event of an earlier throw
 may come in: through the Baxter wire the planner took such a second event, 2.5-3.3 m from where
 the ball had touched down, for the throw's (`tracking/daemon.py`). The arm here publishes its

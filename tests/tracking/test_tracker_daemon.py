@@ -211,8 +211,8 @@ def test_a_throw_has_one_final_event_however_often_its_ball_is_seen_again(
 ) -> None:
     """A source that numbers no throws (id 0, as the wire robots) while the driver reports
     throw 7: its ball lands, and two seconds later the tracker, re-armed, sees a ball fly again
-    (a hop off the pedestal; here another throw's flight): no second final event for 7, and the
-    drop is counted. Once the driver reports throw 8, the same kind of flight is 8's landing."""
+    (a bounce; here another throw's flight): no second final event for 7, and the drop is
+    counted. Once the driver reports throw 8, the same kind of flight is 8's landing."""
     from tracking.daemon import AFTER_FINAL
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
