@@ -270,7 +270,8 @@ def test_up_brings_the_stack_up_and_shuts_it_down_on_ctrl_c() -> None:
         assert any("gpn-hil-planner (robust)" in line for line in up.log), up.log
     assert up.returncode == 0 and "stack stopped" in up.log[-1]
     # --robust reached the planner: its first throw is the robust order's, not the default's
-    # (at this target and seed, 4.3 cm against 8.1 cm for joint speeds 10 % off).
+    # (at this target and seed, 4.3 cm against 8.1 cm root-mean-square landing shift for joint
+    # speeds 10 % off, `speed_sensitivity`).
     robust, default = (first_throw((1.5, 0.0), 0, robust) for robust in (True, False))
     np.testing.assert_allclose(attempts[0].policy, robust, rtol=0, atol=1e-9)
     assert not np.allclose(robust, default)
