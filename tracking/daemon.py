@@ -25,7 +25,7 @@ event: the first. The tracker re-arms a second after it on such a source, and th
 again while the driver still reports that throw (bouncing, or rolling on and taken for a flight,
 `tracking.landing`), would look like a second throw; its events are dropped and counted ("event
 after its throw's final event"). In a recorded run through the Baxter wire (`python
-benchmarks/wild_throws.py --record`, 75 throws), 5 throws got a second final event 2–3 s after
+benchmarks/wild_throws.py --record`, 75 throws), 5 throws got a second final event 2–3.3 s after
 their first, 3 of them "landed" 2.5–3.3 m from where the ball had touched down, 2 "not
 observed", and the planner, still waiting for the arm to finish, took it for the throw's.
 
