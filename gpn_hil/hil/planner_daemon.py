@@ -234,8 +234,8 @@ class PlannerDaemon:
         with self._lock:
             # The first final event of the throw in flight is its outcome. A later one is the
             # tracker seeing the ball again after it landed (rolling on, taken for a flight:
-            # 2.5-3.3 m away through the Baxter wire, where the arm's own end came 2-3 s after
-            # the landing), and one for an earlier throw comes too late to be judged.
+            # 2.5-3.3 m away through the Baxter wire, where the arm's own end came 2.2-3.3 s
+            # after the landing), and one for an earlier throw comes too late to be judged.
             in_flight = event.throw_id == self._throw_id
             if (
                 not in_flight

@@ -1,12 +1,12 @@
 """How far a throw's landing moves when the arm is a little off its commanded joint speeds.
 
 A robot that infers its joint velocities from position commands (Baxter in POSITION mode at
-100 Hz: 4 % median, 28 % p90 off at release through the emulated wire, `docs/real_arms.md`)
-releases the ball at the commanded place with the joints a few per cent off their commanded
-speeds, each joint by its own amount. Throws to the same point differ several-fold in how much
-that moves the landing: one whose joints' contributions to the ball's velocity add up along
-its flight averages their errors out; one whose joints work against each other (large speeds
-cancelling) magnifies them.
+100 Hz: 6–17 % median, 46–58 % p90 off at release through the emulated wire with the reality
+gap, in stop 40's runs of `benchmarks/wild_throws.py`, `docs/real_arms.md`) releases the ball
+at the commanded place with the joints off their commanded speeds, each joint by its own
+amount. Throws to the same point differ several-fold in how much that moves the landing: one
+whose joints' contributions to the ball's velocity add up along its flight averages their
+errors out; one whose joints work against each other (large speeds cancelling) magnifies them.
 
 `speed_sensitivity` is the root-mean-square landing shift for independent relative errors of
 standard deviation σ on each of the 7 joint speeds, linearised about the commanded throw:
