@@ -65,15 +65,10 @@ def test_a_sigint_taken_by_another_thread_still_stops_the_wait() -> None:
     assert process.returncode == 0 and out == "stopped\n", (process.returncode, out)
 
 
-def test_a_plain_event_wait_misses_that_sigint() -> None:
-    # Why the daemons poll: one lock wait is never woken by a signal another thread took.
-    process = waiting("stop.wait()")
-    try:
-        with pytest.raises(subprocess.TimeoutExpired):
-            process.communicate(timeout=2)
-    finally:
-        process.kill()
-        process.wait()
+# Why the daemons poll: a plain `Event.wait()` in the same setup was not woken in many runs
+# (python/cpython#85300), and a control test showed it, until one clean-clone CI run of stop 40
+# saw it woken within 2 s: which thread takes the signal is the kernel's choice, so that
+# control could not be made deterministic and is gone. The poll above stops either way.
 
 
 class Node:
